@@ -1,0 +1,344 @@
+"""Viewpoint maps (paper Sec. IV-B, DESIGN.md section 7): grid, smoothing, query, save/load.
+
+A map is a function of the viewpoint direction ``(theta, phi)`` in the target grasp's frame,
+sampled on a regular grid (theta in [-pi, pi), phi in [-pi/2, pi/2], spacing 0.05 rad).
+
+Smoothing: every record contributes a Gaussian of the *angular* (great-circle) distance between
+its direction and the grid direction, ``exp(-a^2 / (2 sigma^2)) / Z`` with ``Z`` its integral
+over the sphere, so a density integrates (over solid angle) to the total weight of its records.
+The paper says "variance 0.2", i.e. ``sigma = sqrt(0.2)`` rad.
+
+Five maps, each first computed per object and then averaged over the objects (as the paper
+averages per-object maps over a category):
+
+* ``all``: density of detections (positives, score > ``score_threshold``) per view;
+* ``tp`` / ``fp``: the same for true / false positives;
+* ``accuracy``: smoothed TP / smoothed all (0 where the detection density has no support);
+* ``tp_minus_fp``: ``tp - fp``, the paper's measure, used by the smart policy.
+
+Exposure normalisation (default): the data collection does not see every relative direction
+equally often (views lie on a hemisphere above the table, grasps have varied orientations). The
+density of relative directions of a fixed set of ground-truth grasps over all views,
+``E`` (a probability density over the sphere), measures that. Each per-object density ``D`` is
+replaced by ``D * u / max(E, floor * u)`` with ``u = 1 / (4 pi)`` the uniform density, so a map
+value reads "detections per view, had every relative direction been sampled equally often";
+under uniform exposure the two forms agree. ``normalisation="raw"`` keeps the paper's form.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from scipy import integrate
+from scipy.interpolate import RegularGridInterpolator
+
+from vpenv.geometry import angles_to_direction, direction_to_angles
+from vpenv.maps.data import MapRecords
+
+MAP_NAMES: tuple[str, ...] = ("all", "tp", "fp", "accuracy", "tp_minus_fp")
+MAP_TITLES: dict[str, str] = {
+    "all": "all detections",
+    "tp": "true positives",
+    "fp": "false positives",
+    "accuracy": "accuracy",
+    "tp_minus_fp": "TP - FP",
+}
+NORMALISATIONS: tuple[str, ...] = ("exposure", "raw")
+_FORMAT = "vpenv-viewpoint-maps-1"
+_UNIFORM = 1.0 / (4.0 * np.pi)
+
+
+@dataclass(frozen=True)
+class MapParams:
+    """Parameters of map construction (all saved with the map).
+
+    Attributes:
+        resolution: grid spacing in rad (paper: 0.05).
+        bandwidth: Gaussian sigma on angular distance, rad (paper: variance 0.2).
+        normalisation: ``"exposure"`` (default) or ``"raw"`` (the paper's form).
+        exposure_floor: lower bound of the exposure density, as a fraction of the uniform
+            density, to keep the normalised map finite where directions were rarely sampled.
+        score_threshold: a detection is a positive when its score exceeds this.
+        accuracy_support: the accuracy map is 0 where the detection density is below this
+            fraction of its maximum (no data to estimate an accuracy from).
+    """
+
+    resolution: float = 0.05
+    bandwidth: float = float(np.sqrt(0.2))
+    normalisation: str = "exposure"
+    exposure_floor: float = 0.1
+    score_threshold: float = 0.0
+    accuracy_support: float = 0.02
+
+    def __post_init__(self) -> None:
+        if not 0 < self.resolution <= 0.5:
+            raise ValueError(f"resolution must be in (0, 0.5] rad, got {self.resolution}")
+        if not 0 < self.bandwidth <= np.pi:
+            raise ValueError(f"bandwidth must be in (0, pi] rad, got {self.bandwidth}")
+        if self.normalisation not in NORMALISATIONS:
+            raise ValueError(f"normalisation must be one of {NORMALISATIONS}, got {self.normalisation!r}")
+        if not self.exposure_floor > 0:
+            raise ValueError(f"exposure_floor must be positive, got {self.exposure_floor}")
+        if not 0 <= self.accuracy_support < 1:
+            raise ValueError(f"accuracy_support must be in [0, 1), got {self.accuracy_support}")
+
+
+def angle_grid(resolution: float = 0.05) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Grid axes: theta in [-pi, pi) and phi in [-pi/2, pi/2], both with step ``resolution``."""
+    theta = -np.pi + resolution * np.arange(int(np.ceil(2 * np.pi / resolution - 1e-9)))
+    phi = -np.pi / 2 + resolution * np.arange(int(np.floor(np.pi / resolution + 1e-9)) + 1)
+    return theta, phi
+
+
+def cell_areas(theta: NDArray[np.float64], phi: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Solid angle ``(P, T)`` of each grid node's cell (cells tile the sphere: sum = 4 pi)."""
+    t_edges = np.concatenate([[theta[-1] - 2 * np.pi], theta, [theta[0] + 2 * np.pi]])
+    t_width = 0.5 * (t_edges[2:] - t_edges[:-2])
+    p_edges = np.concatenate([[-np.pi / 2], 0.5 * (phi[1:] + phi[:-1]), [np.pi / 2]])
+    band = np.sin(p_edges[1:]) - np.sin(p_edges[:-1])
+    return band[:, None] * t_width[None, :]
+
+
+def kernel_normaliser(bandwidth: float) -> float:
+    """Integral over the sphere of ``exp(-a^2 / (2 sigma^2))`` (``a``: angle to a pole)."""
+    value, _ = integrate.quad(lambda a: np.exp(-0.5 * (a / bandwidth) ** 2) * np.sin(a), 0.0, np.pi)
+    return 2.0 * np.pi * value
+
+
+def smooth(
+    directions: ArrayLike,
+    weights: ArrayLike,
+    grid_directions: ArrayLike,
+    bandwidth: float,
+    chunk: int = 2048,
+) -> NDArray[np.float64]:
+    """Gaussian kernel density on the sphere.
+
+    Args:
+        directions: ``(N, 3)`` unit vectors of the records.
+        weights: ``(N,)`` or ``(N, C)`` weight of each record (several channels at once).
+        grid_directions: ``(G, 3)`` unit vectors where the density is evaluated.
+        bandwidth: sigma of the Gaussian on angular distance (rad).
+        chunk: grid rows evaluated per block (bounds memory at ``chunk * N`` floats).
+
+    Returns:
+        ``(G,)`` or ``(G, C)`` densities per steradian; they integrate to the weight sums.
+    """
+    directions = np.asarray(directions, dtype=np.float64).reshape(-1, 3)
+    weights = np.asarray(weights, dtype=np.float64)
+    squeeze = weights.ndim == 1
+    weights = weights.reshape(len(directions), -1)
+    grid_directions = np.asarray(grid_directions, dtype=np.float64).reshape(-1, 3)
+    out = np.zeros((len(grid_directions), weights.shape[1]))
+    if len(directions):
+        scale = 1.0 / kernel_normaliser(bandwidth)
+        inv_two_var = 0.5 / bandwidth**2
+        for start in range(0, len(grid_directions), chunk):
+            cos = np.clip(grid_directions[start : start + chunk] @ directions.T, -1.0, 1.0)
+            kernel = np.exp(-inv_two_var * np.arccos(cos) ** 2)
+            out[start : start + chunk] = kernel @ weights
+        out *= scale
+    return out[:, 0] if squeeze else out
+
+
+def _bin_to_grid(theta: NDArray, phi: NDArray, grid_theta: NDArray, grid_phi: NDArray) -> NDArray[np.int64]:
+    """Flat index (phi-major) of the nearest grid node of each direction (periodic theta)."""
+    step_t = grid_theta[1] - grid_theta[0]
+    step_p = grid_phi[1] - grid_phi[0]
+    i_t = np.rint((np.mod(theta - grid_theta[0], 2 * np.pi)) / step_t).astype(np.int64) % len(grid_theta)
+    i_p = np.clip(np.rint((phi - grid_phi[0]) / step_p).astype(np.int64), 0, len(grid_phi) - 1)
+    return i_p * len(grid_theta) + i_t
+
+
+@dataclass
+class ViewpointMaps:
+    """The five viewpoint maps of one category and detector variant.
+
+    Attributes:
+        theta: ``(T,)`` grid azimuths (rad), ``[-pi, pi)``.
+        phi: ``(P,)`` grid elevations (rad), ``[-pi/2, pi/2]``.
+        maps: name -> ``(P, T)`` float32 array, for every name in :data:`MAP_NAMES`.
+        exposure: ``(P, T)`` float32 mean exposure density over objects (per steradian).
+        params: the :class:`MapParams` used.
+        info: provenance (category, sampler, objects, views, detections, command, ...).
+    """
+
+    theta: NDArray[np.float64]
+    phi: NDArray[np.float64]
+    maps: dict[str, NDArray[np.float32]]
+    exposure: NDArray[np.float32]
+    params: MapParams = field(default_factory=MapParams)
+    info: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        self.theta = np.asarray(self.theta, dtype=np.float64).reshape(-1)
+        self.phi = np.asarray(self.phi, dtype=np.float64).reshape(-1)
+        shape = (len(self.phi), len(self.theta))
+        missing = [name for name in MAP_NAMES if name not in self.maps]
+        if missing:
+            raise ValueError(f"ViewpointMaps lacks the maps {missing}")
+        self.maps = {name: np.asarray(self.maps[name], dtype=np.float32) for name in MAP_NAMES}
+        self.exposure = np.asarray(self.exposure, dtype=np.float32)
+        for name, grid in list(self.maps.items()) + [("exposure", self.exposure)]:
+            if grid.shape != shape:
+                raise ValueError(f"map {name!r} has shape {grid.shape}, expected {shape} (phi, theta)")
+        self._interpolators: dict[str, RegularGridInterpolator] = {}
+
+    # ------------------------------------------------------------------ construction
+    @classmethod
+    def from_records(cls, records: MapRecords, params: MapParams | None = None, binned: bool = True) -> "ViewpointMaps":
+        """Build the maps from detection and exposure records.
+
+        Each object's densities are divided by its number of views (a density per view),
+        exposure-normalised when ``params.normalisation == "exposure"``, then averaged over the
+        objects that have at least one view.
+
+        Args:
+            records: the data (see :class:`MapRecords`).
+            params: map parameters (defaults: :class:`MapParams`).
+            binned: pre-bin records to their nearest grid node before smoothing (exact in total
+                mass, an error of at most half a grid step in position, much faster).
+        """
+        params = params or MapParams()
+        if records.num_objects == 0 or records.num_views == 0:
+            raise ValueError("cannot build viewpoint maps from records without objects or views")
+        if params.normalisation == "exposure" and len(records.exp_theta) == 0:
+            raise ValueError("exposure normalisation needs exposure records; use normalisation='raw'")
+        theta, phi = angle_grid(params.resolution)
+        grid_t, grid_p = np.meshgrid(theta, phi)
+        grid_dirs = angles_to_direction(grid_t.ravel(), grid_p.ravel())
+        num_objects = records.num_objects
+        views = records.object_views.astype(np.float64)
+        used = np.flatnonzero(views > 0)
+
+        positive = records.det_score > params.score_threshold
+        obj = records.det_object[positive]
+        label = records.det_label[positive]
+        # channels: per object (all, tp, fp, exposure) -> column 4 * o + c
+        det_weight = 1.0 / views[obj]
+        columns = 4 * num_objects
+        rows_d = np.arange(len(obj))
+        w_det = np.zeros((len(obj), columns))
+        w_det[rows_d, 4 * obj] = det_weight
+        w_det[rows_d, 4 * obj + 1] = det_weight * label
+        w_det[rows_d, 4 * obj + 2] = det_weight * ~label
+        exp_obj = records.exp_object
+        exp_count = np.bincount(exp_obj, minlength=num_objects).astype(np.float64)
+        w_exp = np.zeros((len(exp_obj), columns))
+        if len(exp_obj):
+            w_exp[np.arange(len(exp_obj)), 4 * exp_obj + 3] = 1.0 / exp_count[exp_obj]
+        r_theta = np.concatenate([records.det_theta[positive], records.exp_theta]).astype(np.float64)
+        r_phi = np.concatenate([records.det_phi[positive], records.exp_phi]).astype(np.float64)
+        weights = np.concatenate([w_det, w_exp])
+        if binned and len(r_theta):
+            cells = _bin_to_grid(r_theta, r_phi, theta, phi)
+            unique, inverse = np.unique(cells, return_inverse=True)
+            binned_w = np.zeros((len(unique), columns))
+            np.add.at(binned_w, inverse, weights)
+            dirs, weights = grid_dirs[unique], binned_w
+        else:
+            dirs = angles_to_direction(r_theta, r_phi) if len(r_theta) else np.zeros((0, 3))
+        dens = smooth(dirs, weights, grid_dirs, params.bandwidth).reshape(len(grid_dirs), num_objects, 4)
+        dens = dens[:, used]
+        det = dens[..., :3]
+        exposure = dens[..., 3]
+        if params.normalisation == "exposure":
+            det = det * (_UNIFORM / np.maximum(exposure, params.exposure_floor * _UNIFORM))[..., None]
+        mean = det.mean(axis=1)  # average over objects
+        shape = (len(phi), len(theta))
+        all_d, tp_d, fp_d = (mean[:, c].reshape(shape) for c in range(3))
+        support = all_d >= params.accuracy_support * all_d.max() if all_d.max() > 0 else np.zeros(shape, bool)
+        accuracy = np.where(support, tp_d / np.where(support, all_d, 1.0), 0.0)
+        maps = {"all": all_d, "tp": tp_d, "fp": fp_d, "accuracy": accuracy, "tp_minus_fp": tp_d - fp_d}
+        info = dict(records.meta)
+        info.update(
+            objects=int(len(used)),
+            views=int(views.sum()),
+            detections=int(positive.sum()),
+            true_positives=int(label.sum()),
+            candidates=int(records.num_detections),
+            exposure_records=int(len(records.exp_theta)),
+        )
+        return cls(theta, phi, maps, exposure.mean(axis=1).reshape(shape), params, info)
+
+    # ------------------------------------------------------------------ queries
+    def _interpolator(self, name: str) -> RegularGridInterpolator:
+        if name not in MAP_NAMES:
+            raise ValueError(f"unknown map {name!r}; choose from {MAP_NAMES}")
+        if name not in self._interpolators:
+            theta_ext = np.concatenate([self.theta, [self.theta[0] + 2 * np.pi]])
+            grid = self.maps[name].astype(np.float64)
+            values = np.concatenate([grid, grid[:, :1]], axis=1)  # periodic in theta
+            self._interpolators[name] = RegularGridInterpolator((self.phi, theta_ext), values, method="linear")
+        return self._interpolators[name]
+
+    def query(self, theta: ArrayLike, phi: ArrayLike, map: str = "tp_minus_fp") -> NDArray[np.float64]:  # noqa: A002
+        """Bilinear interpolation of a map at viewpoint angles (any broadcastable shapes).
+
+        Theta is periodic (any real value is wrapped); phi is clamped to the grid's range.
+        """
+        theta = np.asarray(theta, dtype=np.float64)
+        phi = np.asarray(phi, dtype=np.float64)
+        if not (np.all(np.isfinite(theta)) and np.all(np.isfinite(phi))):
+            raise ValueError("query angles must be finite")
+        theta, phi = np.broadcast_arrays(theta, phi)
+        wrapped = self.theta[0] + np.mod(theta - self.theta[0], 2 * np.pi)
+        clamped = np.clip(phi, self.phi[0], self.phi[-1])
+        points = np.stack([clamped.ravel(), wrapped.ravel()], axis=-1)
+        return self._interpolator(map)(points).reshape(theta.shape)
+
+    def query_directions(self, directions: ArrayLike, map: str = "tp_minus_fp") -> NDArray[np.float64]:  # noqa: A002
+        """Like :meth:`query` for unit vectors ``(..., 3)`` in the grasp frame."""
+        theta, phi = direction_to_angles(directions)
+        return self.query(theta, phi, map)
+
+    def best_view(self, map: str = "tp_minus_fp") -> tuple[float, float, float]:  # noqa: A002
+        """``(theta, phi, value)`` of the grid node where ``map`` is largest."""
+        if map not in MAP_NAMES:
+            raise ValueError(f"unknown map {map!r}; choose from {MAP_NAMES}")
+        grid = self.maps[map]
+        i_p, i_t = np.unravel_index(int(np.argmax(grid)), grid.shape)
+        return float(self.theta[i_t]), float(self.phi[i_p]), float(grid[i_p, i_t])
+
+    # ------------------------------------------------------------------ persistence
+    def save(self, path: str | os.PathLike) -> Path:
+        """Write the grids (float32) and parameters to ``path`` (compressed npz, no pickle)."""
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(path.name + ".tmp.npz")
+        np.savez_compressed(
+            tmp,
+            format=np.array(_FORMAT),
+            theta=self.theta,
+            phi=self.phi,
+            exposure=self.exposure,
+            params=np.array(json.dumps(asdict(self.params))),
+            info=np.array(json.dumps(self.info)),
+            **{f"map_{name}": self.maps[name] for name in MAP_NAMES},
+        )
+        os.replace(tmp, path)
+        return path
+
+    @classmethod
+    def load(cls, path: str | os.PathLike) -> "ViewpointMaps":
+        """Read maps written by :meth:`save` (``allow_pickle=False``)."""
+        path = Path(path)
+        if not path.is_file():
+            raise FileNotFoundError(f"no viewpoint-map file at {path}")
+        with np.load(path, allow_pickle=False) as data:
+            if "format" not in data or str(data["format"]) != _FORMAT:
+                raise ValueError(f"{path} is not a vpenv viewpoint-map file (expected format {_FORMAT})")
+            maps = {name: data[f"map_{name}"] for name in MAP_NAMES}
+            params = MapParams(**json.loads(str(data["params"])))
+            info = json.loads(str(data["info"]))
+            return cls(data["theta"], data["phi"], maps, data["exposure"], params, info)
+
+    def label(self) -> str:
+        """Short description, e.g. ``"box / curvature"``."""
+        return f"{self.info.get('category', '?')} / {self.info.get('sampler', '?')}"
