@@ -1,0 +1,84 @@
+"""The viewpoint-policy protocol and a small base class shared by the baselines.
+
+A policy sees the observation of ``ViewpointGrasp-v0`` (see ``docs/ARCHITECTURE.md``) and
+returns an action: a view index for ``Discrete(K)`` envs, or ``(2,)`` float32 in ``[-1, 1]`` for
+the continuous ``(theta, phi)`` action. Policies that pick one of the K candidate views work
+with both action types: :meth:`BaseViewpointPolicy.view_action` converts the chosen index.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Protocol, runtime_checkable
+
+import numpy as np
+from gymnasium import spaces
+from numpy.typing import NDArray
+
+
+@runtime_checkable
+class ViewpointPolicy(Protocol):
+    """What ``vpenv evaluate`` needs from a policy.
+
+    ``reset(seed)`` starts an episode (seeding any randomness of the policy itself),
+    ``act(obs)`` returns the action. Policies that need the environment itself (the oracle)
+    also define ``bind(env)``, which the caller invokes once before the first episode.
+    """
+
+    def reset(self, seed: int | None = None) -> None: ...
+
+    def act(self, obs: dict[str, NDArray]) -> Any: ...
+
+
+def view_arrays(obs: dict[str, NDArray]) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_]]:
+    """``(K, 3)`` view directions (grasp frame), ``(K, 2)`` angles and ``(K,)`` feasibility
+    from an observation."""
+    mask = np.asarray(obs["action_mask"]).reshape(-1) > 0.5
+    k = mask.size
+    directions = np.asarray(obs["view_directions"], dtype=np.float64).reshape(k, 3)
+    angles = np.asarray(obs["view_angles"], dtype=np.float64).reshape(k, 2)
+    return directions, angles, mask
+
+
+class BaseViewpointPolicy:
+    """Base for policies that choose one of the K candidate views.
+
+    Args:
+        action_space: the env's action space, ``Discrete(K)`` or ``Box(-1, 1, (2,))``.
+    """
+
+    def __init__(self, action_space: spaces.Space) -> None:
+        if not isinstance(action_space, (spaces.Discrete, spaces.Box)):
+            raise TypeError(f"viewpoint policies need a Discrete or Box action space, got {action_space!r}")
+        if isinstance(action_space, spaces.Box) and action_space.shape != (2,):
+            raise ValueError(f"a continuous viewpoint action must have shape (2,), got {action_space.shape}")
+        self.action_space = action_space
+
+    def reset(self, seed: int | None = None) -> None:
+        """Start an episode (deterministic baselines ignore the seed)."""
+
+    def act(self, obs: dict[str, NDArray]) -> Any:
+        """The action for ``obs``: the chosen view as the env's action type."""
+        return self.view_action(obs, self.choose_view(obs))
+
+    def choose_view(self, obs: dict[str, NDArray]) -> int:
+        """Index of the chosen candidate view (subclasses implement this)."""
+        raise NotImplementedError
+
+    def view_action(self, obs: dict[str, NDArray], index: int) -> Any:
+        """Candidate view ``index`` as an action of this policy's action space."""
+        _, angles, mask = view_arrays(obs)
+        if not 0 <= index < mask.size:
+            raise ValueError(f"view index {index} out of range [0, {mask.size})")
+        if isinstance(self.action_space, spaces.Discrete):
+            return int(index)
+        theta, phi = angles[index]
+        return np.clip(np.array([theta / np.pi, phi / (np.pi / 2.0)]), -1.0, 1.0).astype(np.float32)
+
+
+def feasible_indices(obs: dict[str, NDArray]) -> NDArray[np.intp]:
+    """Indices of the feasible candidate views; raises if there are none."""
+    _, _, mask = view_arrays(obs)
+    idx = np.flatnonzero(mask)
+    if idx.size == 0:
+        raise ValueError("the observation's action_mask has no feasible view")
+    return idx
