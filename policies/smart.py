@@ -1,0 +1,84 @@
+"""Map-based viewpoint policies (paper Sec. V): ``smart`` (argmax of the TP - FP map) and
+``accuracy-map`` (argmax of the accuracy map, which the paper argues against).
+
+For the target grasp, the policy looks up the map of the object's category at the
+``(theta, phi)`` of every feasible candidate view (``obs["view_angles"]``, already expressed in
+the target grasp frame) and picks the largest value. Objects of category ``other`` use the box
+map, as the paper did in clutter.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+
+import numpy as np
+from gymnasium import spaces
+from numpy.typing import NDArray
+
+from policies.base import BaseViewpointPolicy, feasible_indices, view_arrays
+from vpenv.envs.observation import CATEGORIES
+from vpenv.maps.defaults import load_default_maps
+from vpenv.maps.maps import MAP_NAMES, ViewpointMaps
+
+
+class SmartPolicy(BaseViewpointPolicy):
+    """Feasible candidate view with the largest map value (ties: lowest index).
+
+    Args:
+        action_space: the env's action space (``Discrete(K)`` or the continuous ``Box``).
+        maps: category -> :class:`ViewpointMaps`; ``None`` loads the shipped maps of
+            ``sampler``. A missing ``other`` (or ``cylinder``) entry falls back to ``box``.
+        map_name: which of the five maps to maximise (default ``tp_minus_fp``, the paper's).
+        sampler: detector variant whose shipped maps are loaded when ``maps`` is ``None``.
+    """
+
+    def __init__(
+        self,
+        action_space: spaces.Space,
+        maps: Mapping[str, ViewpointMaps] | None = None,
+        map_name: str = "tp_minus_fp",
+        sampler: str = "curvature",
+    ) -> None:
+        super().__init__(action_space)
+        if map_name not in MAP_NAMES:
+            raise ValueError(f"unknown map {map_name!r}; choose from {MAP_NAMES}")
+        maps = dict(load_default_maps(sampler) if maps is None else maps)
+        if "box" not in maps:
+            raise ValueError(f"SmartPolicy needs at least a 'box' map, got categories {sorted(maps)}")
+        for category, vm in maps.items():
+            if not isinstance(vm, ViewpointMaps):
+                raise TypeError(f"maps[{category!r}] must be a ViewpointMaps, got {type(vm).__name__}")
+        for category in CATEGORIES:
+            maps.setdefault(category, maps["box"])
+        self.maps = maps
+        self.map_name = map_name
+
+    def category(self, obs: dict[str, NDArray]) -> str:
+        """The object category named by the observation's one-hot ``category``."""
+        one_hot = np.asarray(obs["category"]).reshape(-1)
+        if one_hot.shape != (len(CATEGORIES),):
+            raise ValueError(f"obs['category'] must be a one-hot of shape ({len(CATEGORIES)},), got {one_hot.shape}")
+        return CATEGORIES[int(np.argmax(one_hot))]
+
+    def view_values(self, obs: dict[str, NDArray]) -> NDArray[np.float64]:
+        """Map value of every candidate view (``-inf`` where infeasible)."""
+        _, angles, mask = view_arrays(obs)
+        values = self.maps[self.category(obs)].query(angles[:, 0], angles[:, 1], self.map_name)
+        return np.where(mask, values, -np.inf)
+
+    def choose_view(self, obs: dict[str, NDArray]) -> int:
+        idx = feasible_indices(obs)
+        values = self.view_values(obs)[idx]
+        return int(idx[int(np.argmax(values))])
+
+
+class AccuracyMapPolicy(SmartPolicy):
+    """Argmax of the accuracy map: the alternative the paper argues against (Sec. V-A)."""
+
+    def __init__(
+        self,
+        action_space: spaces.Space,
+        maps: Mapping[str, ViewpointMaps] | None = None,
+        sampler: str = "curvature",
+    ) -> None:
+        super().__init__(action_space, maps=maps, map_name="accuracy", sampler=sampler)
