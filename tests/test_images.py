@@ -1,0 +1,117 @@
+import numpy as np
+import pytest
+
+from vpenv.grasp.grasps import GraspSet
+from vpenv.grasp.images import CHANNEL_INDEX, ImageParams, grasp_images, select_channels
+from vpenv.pointcloud import PointCloud
+
+# A grasp at the origin with the identity frame: approach +x, closing +y, hand axis +z.
+IDENTITY = GraspSet(np.eye(4)[None], np.zeros(1))
+
+
+def _plane_cloud(x=0.03, spacing=0.003, camera=(-0.4, 0.0, 0.0)):
+    """A square of points in the plane x = const, normals along -x (towards the camera)."""
+    yy, zz = np.meshgrid(np.arange(-0.06, 0.06, spacing), np.arange(-0.03, 0.03, spacing))
+    pts = np.stack([np.full(yy.size, x), yy.ravel(), zz.ravel()], axis=1)
+    normals = np.tile([-1.0, 0.0, 0.0], (len(pts), 1))
+    return PointCloud(pts, normals, np.asarray(camera))
+
+
+def test_shapes_and_channel_variants():
+    cloud = _plane_cloud()
+    for channels in (15, 12, 3):
+        images = grasp_images(cloud, IDENTITY, ImageParams(channels=channels))
+        assert images.shape == (1, channels, 60, 60)
+        assert images.dtype == np.uint8
+    small = grasp_images(cloud, IDENTITY, ImageParams(size=20, channels=12))
+    assert small.shape == (1, 12, 20, 20)
+
+
+def test_variants_are_slices_of_the_15_channel_image():
+    rng = np.random.default_rng(3)
+    cloud = _plane_cloud()
+    poses = np.tile(np.eye(4), (7, 1, 1))
+    poses[:, :3, 3] = rng.uniform(-0.01, 0.01, (7, 3))
+    grasps = GraspSet(poses, np.zeros(7))
+    full = grasp_images(cloud, grasps, ImageParams(channels=15))
+    for channels in (12, 3):
+        direct = grasp_images(cloud, grasps, ImageParams(channels=channels))
+        np.testing.assert_array_equal(select_channels(full, channels), direct)
+    assert CHANNEL_INDEX[12] == (0, 1, 2, 3, 5, 6, 7, 8, 10, 11, 12, 13)
+
+
+def test_point_at_grasp_centre_lands_in_centre_pixel_of_every_projection():
+    # One point at the grasp centre (x = depth/2 on the hand's centre line): unit (0.5, 0.5, 0.5)
+    # -> row 59 - 30 = 29, column 30 in all three projections, dilated to a 3x3 block.
+    params = ImageParams(channels=12)
+    cloud = PointCloud(np.array([[0.03, 0.0, 0.0]]), np.array([[0.0, 1.0, 0.0]]), np.array([-0.5, 0.0, 0.0]))
+    img = grasp_images(cloud, IDENTITY, params)[0]
+    expected = np.zeros((60, 60), dtype=bool)
+    expected[28:31, 29:32] = True
+    for proj in range(3):
+        normal_y = img[proj * 4 + 1]
+        np.testing.assert_array_equal(normal_y > 0, expected)
+        assert normal_y[29, 30] == 255
+        assert img[proj * 4 + 0].max() == 0 and img[proj * 4 + 2].max() == 0  # |n| = (0, 1, 0)
+
+
+def test_point_on_hand_axis_near_palm_lands_in_bottom_row():
+    # A point on the hand axis just in front of the palm: x -> row 59 (bottom) in projection 1;
+    # z = +0.015 of height 0.02 -> unit 0.875 -> row 59 - 52 = 7 in projections 2 and 3.
+    cloud = PointCloud(np.array([[0.0005, 0.0, 0.015]]), np.array([[1.0, 0.0, 0.0]]), np.array([-0.5, 0.0, 0.0]))
+    img = grasp_images(cloud, IDENTITY, ImageParams(channels=12))[0]
+    rows, cols = np.nonzero(img[0] == 255)
+    assert set(rows) == {58, 59} and set(cols) == {29, 30, 31}
+    rows2, cols2 = np.nonzero(img[4] == 255)
+    assert set(rows2) == {6, 7, 8} and set(cols2) == {29, 30, 31}
+    rows3, cols3 = np.nonzero(img[8] == 255)
+    assert set(rows3) == {6, 7, 8} and set(cols3) == {0, 1}  # column from x: unit ~0.008 -> 0
+
+
+def test_points_outside_the_volume_give_empty_images():
+    cloud = PointCloud(np.array([[0.03, 0.0, 0.05], [-0.01, 0.0, 0.0]]), np.array([[1.0, 0, 0]] * 2), np.zeros(3))
+    img = grasp_images(cloud, IDENTITY, ImageParams(channels=15))
+    assert img.max() == 0
+
+
+def test_occlusion_only_behind_the_observed_surface():
+    # Plane at x = 0.03 seen from the palm side (camera at -x): projection 2 looks along x,
+    # projection 3 shows occluded space only behind the plane (x > 0.03 -> right columns).
+    cloud = _plane_cloud(x=0.03)
+    img = grasp_images(cloud, IDENTITY, ImageParams(channels=15))[0]
+    occ3 = img[14]
+    assert occ3.max() > 0
+    cols = np.nonzero(occ3.max(axis=0))[0]
+    assert cols.min() >= 29  # unit x >= ~0.5: behind the plane only
+    # Projection 1 depth (along z) is lit over the plane's column (x = 0.03 -> col... row 29).
+    assert img[3, 28:31].max() > 0 and img[3, :20].max() == 0
+
+
+def test_empty_inputs_give_defined_results():
+    empty = PointCloud(np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(3))
+    assert grasp_images(empty, IDENTITY).shape == (1, 15, 60, 60)
+    assert grasp_images(_plane_cloud(), GraspSet.empty()).shape == (0, 15, 60, 60)
+    with pytest.raises(ValueError, match="normals"):
+        grasp_images(PointCloud(np.zeros((3, 3)), None, np.zeros(3)), IDENTITY)
+    bad = _plane_cloud()
+    bad.points[0, 0] = np.nan
+    with pytest.raises(ValueError, match="non-finite"):
+        grasp_images(bad, IDENTITY)
+
+
+def test_params_validated():
+    with pytest.raises(ValueError, match="channels"):
+        ImageParams(channels=7)
+    with pytest.raises(ValueError, match="depth"):
+        ImageParams(depth=-1.0)
+    with pytest.raises(ValueError, match="15-channel"):
+        select_channels(np.zeros((1, 12, 60, 60)), 3)
+
+
+def test_depth_channel_is_one_minus_unit_depth():
+    # Two points on different rows of projection 1; depth along z: unit 0.25 -> 0.75, 0.75 -> 0.25.
+    pts = np.array([[0.015, 0.0, -0.01], [0.045, 0.0, 0.01]])
+    cloud = PointCloud(pts, np.array([[1.0, 0, 0]] * 2), np.array([-0.5, 0.0, 0.0]))
+    img = grasp_images(cloud, IDENTITY, ImageParams(channels=12))[0]
+    near, far = img[3, 59 - 15, 30], img[3, 59 - 45, 30]
+    assert near == 255 and far == round(255 * 0.25 / 0.75)
