@@ -1,0 +1,105 @@
+"""Object-set specs: ``boxes``, ``cylinders``, ``pybullet``, ``dir:PATH``, joined by commas.
+
+Each part may carry options after ``?`` as ``key=value`` pairs joined by ``&``:
+
+* ``boxes?n=80``, ``cylinders?n=80``: number of generated objects (default 60);
+* ``dir:PATH?scale=0.001&category=box``: unit scale of the files and their category.
+"""
+
+from __future__ import annotations
+
+from urllib.parse import parse_qsl
+
+from vpenv.objects.directory import make_directory_set
+from vpenv.objects.model import SPLITS, ObjectModel
+from vpenv.objects.procedural import DEFAULT_COUNT, make_boxes, make_cylinders
+from vpenv.objects.pybullet_set import make_pybullet_set
+
+BUILTIN_SETS: dict[str, str] = {
+    "boxes": "procedural boxes (household sizes, thin side 3-8 cm)",
+    "cylinders": "procedural cylinders (diameter 3-8 cm, height 6-20 cm)",
+    "pybullet": "pybullet_data meshes: random_urdfs (test = folders ending in 0) + duck, mug, teddy",
+}
+
+
+def _parse_part(part: str) -> tuple[str, str, dict[str, str]]:
+    """``'dir:/x?scale=0.001'`` -> ``('dir', '/x', {'scale': '0.001'})``."""
+    body, _, query = part.partition("?")
+    options = dict(parse_qsl(query, keep_blank_values=True, strict_parsing=bool(query)))
+    kind, _, arg = body.partition(":") if body.startswith("dir:") else (body, "", "")
+    return kind.strip(), arg, options
+
+
+def _number(options: dict[str, str], key: str, cast, default, part: str):
+    if key not in options:
+        return default
+    try:
+        return cast(options.pop(key))
+    except ValueError as exc:
+        raise ValueError(f"object set {part!r}: option {key} must be a {cast.__name__}") from exc
+
+
+def _load_part(part: str, seed: int) -> list[ObjectModel]:
+    try:
+        kind, arg, options = _parse_part(part)
+    except ValueError as exc:
+        raise ValueError(f"object set {part!r}: bad options ({exc})") from exc
+    if kind in ("boxes", "cylinders"):
+        count = _number(options, "n", int, DEFAULT_COUNT, part)
+        models = (make_boxes if kind == "boxes" else make_cylinders)(count=count, seed=seed)
+    elif kind == "pybullet":
+        models = make_pybullet_set()
+    elif kind == "dir":
+        if not arg:
+            raise ValueError(f"object set {part!r}: dir: needs a folder, e.g. dir:/data/ycb?scale=0.001")
+        scale = _number(options, "scale", float, 1.0, part)
+        category = options.pop("category", "other")
+        models = make_directory_set(arg, scale=scale, category=category)
+    else:
+        raise ValueError(f"unknown object set {kind!r} in {part!r}; use {', '.join(BUILTIN_SETS)} or dir:PATH")
+    if options:
+        raise ValueError(f"object set {part!r}: unknown option(s) {sorted(options)}")
+    return models
+
+
+def load_object_set(spec: str, split: str | None = "train", seed: int = 0) -> list[ObjectModel]:
+    """Models of one or more object sets.
+
+    Args:
+        spec: ``boxes``, ``cylinders``, ``pybullet``, ``dir:PATH[?scale=S&category=C]`` or several
+            joined by commas (module docstring).
+        split: ``"train"``, ``"test"`` or ``None`` for all objects.
+        seed: generator seed of the procedural sets (0 gives the canonical sets).
+
+    Raises:
+        ValueError: unknown set or split, bad options, unreadable/empty mesh files, empty folders.
+    """
+    if split is not None and split not in SPLITS:
+        raise ValueError(f"split must be one of {SPLITS} or None, got {split!r}")
+    parts = [p.strip() for p in str(spec).split(",") if p.strip()]
+    if not parts:
+        raise ValueError("empty object-set spec")
+    models: list[ObjectModel] = []
+    for part in parts:
+        models.extend(_load_part(part, seed))
+    if split is not None:
+        models = [m for m in models if m.split == split]
+    return models
+
+
+def object_set_summary(seed: int = 0) -> dict[str, dict]:
+    """For each built-in set: description, category counts and train/test counts."""
+    summary: dict[str, dict] = {}
+    for name, description in BUILTIN_SETS.items():
+        models = load_object_set(name, split=None, seed=seed)
+        categories: dict[str, int] = {}
+        for model in models:
+            categories[model.category] = categories.get(model.category, 0) + 1
+        summary[name] = {
+            "description": description,
+            "total": len(models),
+            "train": sum(m.split == "train" for m in models),
+            "test": sum(m.split == "test" for m in models),
+            "categories": categories,
+        }
+    return summary

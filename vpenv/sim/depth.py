@@ -1,0 +1,170 @@
+"""Depth images: back-projection, normals from the organised image, point clouds.
+
+Normals: at each pixel the tangent vectors are the differences to the horizontal and vertical
+neighbours, taking the forward or backward neighbour whichever is closer in depth; a pixel whose
+closer neighbour is still farther away in depth than a surface at ``max_incidence_deg`` to the ray
+would be (a depth edge), or that has no valid neighbour, gets no normal. Optionally the unit
+normals are averaged over a ``normal_window`` x ``normal_window`` block. Normals face the camera.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from scipy.ndimage import uniform_filter
+
+from vpenv.geometry import invert_pose, transform_points
+from vpenv.pointcloud import PointCloud
+from vpenv.sim.intrinsics import CameraIntrinsics
+
+
+def backproject(depth: NDArray, intrinsics: CameraIntrinsics) -> NDArray[np.float64]:
+    """Camera-frame points ``(H, W, 3)`` (OpenCV frame) of a depth image; NaN where depth is NaN."""
+    depth = np.asarray(depth, dtype=np.float64)
+    if depth.shape != (intrinsics.height, intrinsics.width):
+        raise ValueError(f"depth shape {depth.shape} does not match intrinsics {intrinsics.height}x{intrinsics.width}")
+    u = (np.arange(intrinsics.width) - intrinsics.cx) / intrinsics.fx
+    v = (np.arange(intrinsics.height) - intrinsics.cy) / intrinsics.fy
+    points = np.empty(depth.shape + (3,))
+    points[..., 0] = u[None, :] * depth
+    points[..., 1] = v[:, None] * depth
+    points[..., 2] = depth
+    return points
+
+
+def _pick_tangent(points: NDArray, axis: int, limit: NDArray) -> NDArray:
+    """Difference to the nearer-in-depth neighbour along ``axis``; NaN where none is close enough."""
+    pad = [(0, 0)] * 3
+    pad[axis] = (1, 1)
+    padded = np.pad(points, pad, constant_values=np.nan)
+    n = points.shape[axis]
+    fwd = np.take(padded, np.arange(2, n + 2), axis=axis) - points
+    bwd = points - np.take(padded, np.arange(0, n), axis=axis)
+    jump_f = np.abs(fwd[..., 2])
+    jump_b = np.abs(bwd[..., 2])
+    jump_f = np.where(np.isnan(jump_f), np.inf, jump_f)
+    jump_b = np.where(np.isnan(jump_b), np.inf, jump_b)
+    use_fwd = jump_f <= jump_b
+    tangent = np.where(use_fwd[..., None], fwd, bwd)
+    jump = np.minimum(jump_f, jump_b)
+    tangent[~(jump <= limit)] = np.nan
+    return tangent
+
+
+def estimate_normals(
+    points: NDArray, intrinsics: CameraIntrinsics, max_incidence_deg: float = 85.0, normal_window: int = 1
+) -> NDArray[np.float64]:
+    """Unit normals ``(H, W, 3)`` in the camera frame, facing the camera; NaN where undefined.
+
+    Args:
+        points: camera-frame points ``(H, W, 3)`` from :func:`backproject`.
+        intrinsics: the camera's intrinsics (pixel footprint sets the depth-edge threshold).
+        max_incidence_deg: neighbours whose depth step exceeds what a surface this oblique to the
+            ray would give are treated as across a depth edge.
+        normal_window: odd block size for averaging normals (1 = no averaging).
+    """
+    if normal_window < 1 or normal_window % 2 == 0:
+        raise ValueError(f"normal_window must be a positive odd integer, got {normal_window}")
+    if not 0.0 < max_incidence_deg < 90.0:
+        raise ValueError(f"max_incidence_deg must lie in (0, 90), got {max_incidence_deg}")
+    z = points[..., 2]
+    footprint = z / min(intrinsics.fx, intrinsics.fy)  # metres per pixel at that depth
+    limit = footprint * math.tan(math.radians(max_incidence_deg))
+    with np.errstate(invalid="ignore"):
+        du = _pick_tangent(points, axis=1, limit=limit)
+        dv = _pick_tangent(points, axis=0, limit=limit)
+        normals = np.cross(du, dv)
+        norm = np.linalg.norm(normals, axis=-1)
+        ok = np.isfinite(norm) & (norm > 0)
+        normals = np.where(ok[..., None], normals / np.where(ok, norm, 1.0)[..., None], 0.0)
+        # face the camera (at the origin): dot(n, -p) >= 0
+        flip = np.einsum("hwc,hwc->hw", normals, points) > 0
+        normals[flip] *= -1.0
+        if normal_window > 1:
+            summed = np.stack([uniform_filter(normals[..., c], size=normal_window, mode="constant") for c in range(3)], -1)
+            norm = np.linalg.norm(summed, axis=-1)
+            ok &= norm > 1e-9
+            normals = np.where(ok[..., None], summed / np.where(ok, norm, 1.0)[..., None], 0.0)
+    normals[~ok] = np.nan
+    return normals
+
+
+@dataclass
+class DepthImage:
+    """A rendered depth image.
+
+    Attributes:
+        depth: ``(H, W)`` float32 metres along the optical axis, NaN where invalid.
+        pose: ``(4, 4)`` camera-to-world pose (OpenCV camera frame).
+        intrinsics: the camera intrinsics.
+        segmentation: ``(H, W)`` int32 PyBullet body id seen at each pixel (-1 background),
+            from the noise-free render; ``None`` when not rendered.
+    """
+
+    depth: NDArray[np.float32]
+    pose: NDArray[np.float64]
+    intrinsics: CameraIntrinsics
+    segmentation: NDArray[np.int32] | None = None
+
+    def __post_init__(self) -> None:
+        self.depth = np.asarray(self.depth, dtype=np.float32)
+        self.pose = np.asarray(self.pose, dtype=np.float64).reshape(4, 4)
+        if self.depth.shape != (self.intrinsics.height, self.intrinsics.width):
+            raise ValueError(f"depth shape {self.depth.shape} does not match the intrinsics' resolution")
+
+    @property
+    def camera_position(self) -> NDArray[np.float64]:
+        return self.pose[:3, 3].copy()
+
+    @property
+    def valid_mask(self) -> NDArray[np.bool_]:
+        """Pixels with a depth reading."""
+        return np.isfinite(self.depth)
+
+    def points_camera(self) -> NDArray[np.float64]:
+        """``(H, W, 3)`` camera-frame points, NaN where invalid."""
+        return backproject(self.depth, self.intrinsics)
+
+    def points_world(self) -> NDArray[np.float64]:
+        """``(H, W, 3)`` world-frame points, NaN where invalid."""
+        cam = self.points_camera()
+        return (cam.reshape(-1, 3) @ self.pose[:3, :3].T + self.pose[:3, 3]).reshape(cam.shape)
+
+    def to_point_cloud(
+        self,
+        min_height: float | None = None,
+        max_incidence_deg: float = 85.0,
+        normal_window: int = 1,
+        return_index: bool = False,
+    ) -> PointCloud | tuple[PointCloud, NDArray[np.int64]]:
+        """World-frame point cloud of the valid pixels that have a normal.
+
+        Args:
+            min_height: keep only points with world z above this (e.g. 0.002 drops the table).
+            max_incidence_deg, normal_window: see :func:`estimate_normals`.
+            return_index: also return the flat pixel index (``row * W + col``) of each point.
+        """
+        cam = self.points_camera()
+        normals = estimate_normals(cam, self.intrinsics, max_incidence_deg=max_incidence_deg, normal_window=normal_window)
+        keep = np.isfinite(cam[..., 2]) & np.isfinite(normals[..., 0])
+        index = np.flatnonzero(keep)
+        rot = self.pose[:3, :3]
+        points = cam.reshape(-1, 3)[index] @ rot.T + self.pose[:3, 3]
+        world_normals = normals.reshape(-1, 3)[index] @ rot.T
+        if min_height is not None:
+            above = points[:, 2] > min_height
+            points, world_normals, index = points[above], world_normals[above], index[above]
+        cloud = PointCloud(points, world_normals, self.camera_position)
+        return (cloud, index) if return_index else cloud
+
+    def project(self, points_world: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Image coordinates ``(N, 2)`` as ``(u, v)`` and camera depth ``(N,)`` of world points."""
+        cam = transform_points(invert_pose(self.pose), np.asarray(points_world, dtype=np.float64).reshape(-1, 3))
+        z = cam[:, 2]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            u = self.intrinsics.fx * cam[:, 0] / z + self.intrinsics.cx
+            v = self.intrinsics.fy * cam[:, 1] / z + self.intrinsics.cy
+        return np.stack([u, v], axis=1), z

@@ -1,0 +1,272 @@
+"""A PyBullet world with a table and objects resting in stable poses.
+
+Each :class:`Scene` owns one DIRECT connection; several scenes can live in one process. Objects
+are static bodies: their visual shape is the model's exact mesh (so rendered depth matches
+:attr:`PlacedObject.mesh_world`), their collision shape the model's convex pieces.
+
+Random draws, in this order, all from the ``rng`` given to :meth:`Scene.add_object`: the stable
+pose (when sampled), the yaw (when not given), the xy offset (when ``xy_range > 0``).
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from dataclasses import dataclass, field
+from functools import cached_property
+from pathlib import Path
+
+import numpy as np
+import pybullet
+import trimesh
+from numpy.typing import ArrayLike, NDArray
+from pybullet_utils.bullet_client import BulletClient
+from scipy.spatial.transform import Rotation
+
+from vpenv.geometry import make_pose, transform_points
+from vpenv.objects.model import ObjectModel, _mesh_digest, write_parts_obj
+from vpenv.sim.bullet import client_id, direct_client
+
+COLLISION_MODES = ("parts", "mesh", "none")
+
+
+@dataclass(eq=False)
+class PlacedObject:
+    """An object in a scene.
+
+    Attributes:
+        model: the object model.
+        body_id: PyBullet body id in the scene's client.
+        pose: ``(4, 4)`` object-to-world transform.
+    """
+
+    model: ObjectModel
+    body_id: int
+    pose: NDArray[np.float64] = field(repr=False)
+
+    @cached_property
+    def mesh_world(self) -> trimesh.Trimesh:
+        """The model's mesh transformed to the world frame (cached)."""
+        mesh = self.model.mesh.copy()
+        mesh.apply_transform(self.pose)
+        return mesh
+
+    @property
+    def position(self) -> NDArray[np.float64]:
+        """World position of the object frame's origin."""
+        return self.pose[:3, 3].copy()
+
+
+def _rotation_z(angle: float) -> NDArray[np.float64]:
+    c, s = np.cos(angle), np.sin(angle)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def resting_pose(
+    model: ObjectModel,
+    rng: np.random.Generator,
+    position_xy: ArrayLike | None = None,
+    yaw: float | None = None,
+    xy_range: float = 0.03,
+    stable_pose: str | int = "sample",
+) -> NDArray[np.float64]:
+    """Object-to-world pose of ``model`` resting on z = 0 (see :meth:`Scene.add_object`)."""
+    if not isinstance(rng, np.random.Generator):
+        raise TypeError(f"rng must be a numpy.random.Generator, got {type(rng).__name__}")
+    if xy_range < 0:
+        raise ValueError(f"xy_range must be >= 0, got {xy_range}")
+    transforms, probs = model.stable_poses()
+    if stable_pose == "sample":
+        index = int(rng.choice(len(probs), p=probs))
+    elif stable_pose == "most_probable":
+        index = 0
+    elif isinstance(stable_pose, (int, np.integer)) and not isinstance(stable_pose, bool):
+        if not 0 <= stable_pose < len(probs):
+            raise ValueError(f"stable_pose index {stable_pose} out of range: {model.name} has {len(probs)} poses")
+        index = int(stable_pose)
+    else:
+        raise ValueError(f"stable_pose must be 'sample', 'most_probable' or an index, got {stable_pose!r}")
+    rest = transforms[index]
+    if yaw is None:
+        yaw = float(rng.uniform(0.0, 2.0 * np.pi))
+    centre = np.zeros(2) if position_xy is None else np.asarray(position_xy, dtype=np.float64).reshape(2)
+    if xy_range > 0:
+        centre = centre + rng.uniform(-xy_range, xy_range, size=2)
+    rest_vertices = transform_points(rest, model.mesh.vertices)
+    com_rest = transform_points(rest, model.center_mass[None])[0]
+    shift = make_pose(np.eye(3), [-com_rest[0], -com_rest[1], -rest_vertices[:, 2].min()])
+    place = make_pose(_rotation_z(yaw), [centre[0], centre[1], 0.0])
+    return place @ shift @ rest
+
+
+class Scene:
+    """One PyBullet DIRECT world: an optional table (top at z = 0) and placed objects.
+
+    Use as a context manager or call :meth:`close`; ``close`` is idempotent.
+    """
+
+    def __init__(self, table: bool = True, table_size: tuple[float, float] = (1.0, 1.0), table_thickness: float = 0.02) -> None:
+        self._client: BulletClient | None = direct_client()
+        self._objects: list[PlacedObject] = []
+        self._shape_cache: dict[tuple[int, str], tuple[ObjectModel, int, int]] = {}
+        self.table_id: int | None = None
+        self._egl: bool | None = None
+        if table:
+            half = [table_size[0] / 2.0, table_size[1] / 2.0, table_thickness / 2.0]
+            col = self.client.createCollisionShape(pybullet.GEOM_BOX, halfExtents=half)
+            vis = self.client.createVisualShape(pybullet.GEOM_BOX, halfExtents=half, rgbaColor=[0.6, 0.5, 0.4, 1.0])
+            self.table_id = self.client.createMultiBody(0.0, col, vis, basePosition=[0.0, 0.0, -half[2]])
+
+    # -- lifetime -----------------------------------------------------------------------------
+    @property
+    def client(self) -> BulletClient:
+        """The scene's PyBullet client (raises once closed)."""
+        if self._client is None:
+            raise RuntimeError("scene is closed")
+        return self._client
+
+    @property
+    def connection_id(self) -> int:
+        """PyBullet physics-client id of this scene (-1 once closed)."""
+        return -1 if self._client is None else client_id(self._client)
+
+    @property
+    def is_closed(self) -> bool:
+        return self._client is None
+
+    def close(self) -> None:
+        """Disconnect from PyBullet and forget all bodies; safe to call more than once."""
+        client, self._client = self._client, None
+        if client is not None and client_id(client) >= 0:
+            try:
+                client.disconnect()
+            except pybullet.error:
+                pass
+        self._objects.clear()
+        self._shape_cache.clear()
+
+    def enable_egl(self) -> bool:
+        """Load PyBullet's EGL renderer plugin into this scene's client; False where unavailable."""
+        if self._egl is None:
+            import importlib.util
+
+            spec = importlib.util.find_spec("eglRenderer")
+            plugin = -1
+            if spec is not None and spec.origin:
+                try:
+                    plugin = self.client.loadPlugin(spec.origin, "_eglRendererPlugin")
+                except pybullet.error:
+                    plugin = -1
+            self._egl = plugin >= 0
+        return self._egl
+
+    def __enter__(self) -> "Scene":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def __del__(self) -> None:
+        try:
+            self.close()
+        except Exception:  # interpreter shutdown: modules may already be gone
+            pass
+
+    # -- objects ------------------------------------------------------------------------------
+    @property
+    def objects(self) -> tuple[PlacedObject, ...]:
+        """Objects currently in the scene, in the order they were added."""
+        return tuple(self._objects)
+
+    def _shapes(self, model: ObjectModel, collision: str) -> tuple[int, int]:
+        key = (id(model), collision)
+        cached = self._shape_cache.get(key)
+        if cached is not None:
+            return cached[1], cached[2]
+        client = self.client
+        mesh = model.mesh
+        vis = client.createVisualShape(
+            pybullet.GEOM_MESH,
+            vertices=np.asarray(mesh.vertices, dtype=np.float64).tolist(),
+            indices=np.asarray(mesh.faces, dtype=np.int64).reshape(-1).tolist(),
+        )
+        if collision == "none":
+            col = -1
+        elif collision == "mesh":  # exact triangle mesh: static bodies only
+            col = client.createCollisionShape(
+                pybullet.GEOM_MESH,
+                vertices=np.asarray(mesh.vertices, dtype=np.float64).tolist(),
+                indices=np.asarray(mesh.faces, dtype=np.int64).reshape(-1).tolist(),
+                flags=pybullet.GEOM_FORCE_CONCAVE_TRIMESH,
+            )
+        else:
+            parts = model.collision_parts()
+            if len(parts) == 1:
+                col = client.createCollisionShape(pybullet.GEOM_MESH, vertices=np.asarray(parts[0].vertices).tolist())
+            else:  # PyBullet makes a compound of convex hulls, one per OBJ group
+                fd, name = tempfile.mkstemp(prefix=f"vpenv_parts_{_mesh_digest(mesh)}_", suffix=".obj")
+                os.close(fd)
+                path = Path(name)
+                write_parts_obj(parts, path)
+                col = client.createCollisionShape(pybullet.GEOM_MESH, fileName=str(path))
+                path.unlink(missing_ok=True)
+        if vis < 0 or (collision != "none" and col < 0):
+            raise RuntimeError(f"PyBullet could not create shapes for {model.name}")
+        self._shape_cache[key] = (model, col, vis)
+        return col, vis
+
+    def add_object(
+        self,
+        model: ObjectModel,
+        rng: np.random.Generator,
+        position_xy: ArrayLike | None = None,
+        yaw: float | None = None,
+        xy_range: float = 0.03,
+        stable_pose: str | int = "sample",
+        collision: str = "parts",
+    ) -> PlacedObject:
+        """Place ``model`` resting on the table in a stable pose, as a static body.
+
+        Args:
+            model: the object.
+            rng: source of every random draw (module docstring gives the order).
+            position_xy: nominal xy of the object's centre of mass (default the origin).
+            yaw: rotation about world z (rad); drawn uniformly from ``rng`` when ``None``.
+            xy_range: half-width of the uniform xy offset added to ``position_xy``.
+            stable_pose: ``"sample"`` (by the poses' probabilities), ``"most_probable"``, or an
+                index into ``model.stable_poses()``.
+            collision: ``"parts"`` (convex pieces), ``"mesh"`` (exact static triangle mesh)
+                or ``"none"`` (visual only).
+        """
+        if not isinstance(model, ObjectModel):
+            raise TypeError(f"model must be an ObjectModel, got {type(model).__name__}")
+        if collision not in COLLISION_MODES:
+            raise ValueError(f"collision must be one of {COLLISION_MODES}, got {collision!r}")
+        pose = resting_pose(model, rng, position_xy=position_xy, yaw=yaw, xy_range=xy_range, stable_pose=stable_pose)
+        col, vis = self._shapes(model, collision)
+        quat = Rotation.from_matrix(pose[:3, :3]).as_quat()  # x, y, z, w as PyBullet wants
+        body = self.client.createMultiBody(
+            baseMass=0.0,
+            baseCollisionShapeIndex=col,
+            baseVisualShapeIndex=vis,
+            basePosition=pose[:3, 3].tolist(),
+            baseOrientation=quat.tolist(),
+        )
+        placed = PlacedObject(model=model, body_id=int(body), pose=pose)
+        self._objects.append(placed)
+        return placed
+
+    def remove_object(self, placed: PlacedObject) -> None:
+        """Take one object out of the scene."""
+        if placed not in self._objects:
+            raise ValueError(f"{placed.model.name} (body {placed.body_id}) is not in this scene")
+        self.client.removeBody(placed.body_id)
+        self._objects.remove(placed)
+
+    def clear(self) -> None:
+        """Remove every object (the table stays; shapes stay cached for reuse)."""
+        for placed in list(self._objects):
+            self.client.removeBody(placed.body_id)
+        self._objects.clear()
+
+    reset = clear
