@@ -1,0 +1,84 @@
+"""Offline experiment: pooled top-n, verdicts on the paper's findings, report and figures."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from vpenv.experiments import offline
+
+
+def _summary(tp, pos, reward, ci, top):
+    return {
+        "episodes": 10, "true_positives": tp, "positives": pos, "accuracy": tp / pos if pos else 0.0,
+        "episode_mean_accuracy": tp / pos if pos else 0.0, "mean_reward": reward, "reward_ci95": list(ci),
+        "topn_accuracy": {str(k): v for k, v in top.items()},
+    }
+
+
+def _records(rng, n, p_true, count):
+    recs = []
+    for _ in range(n):
+        k = int(rng.integers(0, count))
+        scores = np.sort(rng.random(k))[::-1]
+        recs.append({"ranked_scores": scores.tolist(), "ranked_labels": (rng.random(k) < p_true).tolist()})
+    return recs
+
+
+def _results():
+    rng = np.random.default_rng(0)
+    res = {}
+    for s, head in (("boxes", 100), ("cylinders", 900)):
+        pols = {
+            "random": _summary(200, 250, 0.2, (0.15, 0.25), {1: 0.8, 10: 0.2, 50: 0.05}),
+            "head-on": _summary(head, head + 50, 0.3 if s == "boxes" else 0.6, (0.2, 0.4), {1: 0.8, 10: 0.3, 50: 0.1}),
+            "smart": _summary(1000, 1100, 0.7, (0.6, 0.8), {1: 0.9, 10: 0.7, 50: 0.3}),
+            "accuracy-map": _summary(300, 320, 0.3, (0.2, 0.4), {1: 0.9, 10: 0.3, 50: 0.08}),
+            "oracle": _summary(1200, 1250, 0.9, (0.85, 0.95), {1: 1.0, 10: 0.9, 50: 0.4}),
+        }
+        episodes = {p: _records(rng, 10, 0.8, 30 if p == "smart" else 8) for p in pols}
+        curves = {p: list(np.linspace(0.9, 0.1, 50)) for p in pols}
+        res[s] = {"policies": pols, "episodes": episodes, "topn_curves": curves,
+                  "pooled_topn": {p: offline.pooled_topn(r, 500).tolist() for p, r in episodes.items()}}
+    return res
+
+
+def test_pooled_topn_ranks_all_positives_together():
+    recs = [{"ranked_scores": [0.9, 0.2], "ranked_labels": [True, False]},
+            {"ranked_scores": [0.5], "ranked_labels": [True]}]
+    curve = offline.pooled_topn(recs, 4)
+    np.testing.assert_allclose(curve[:3], [1.0, 1.0, 2 / 3])
+    assert np.isnan(curve[3])
+
+
+def test_assess_reports_each_finding_with_evidence():
+    res = _results()
+    maps_info = {"boxes/curvature": {"best_view": [2.8, 0.0, 1.0], "best_view_distance": 1.2, "correlation_with_normal": 0.3},
+                 "boxes/normal": {"best_view": [0.0, 1.0, 1.0]}}
+    verdicts = offline.assess(res, maps_info)
+    by_finding = {v["finding"]: v for v in verdicts}
+    assert all(isinstance(v["reproduces"], bool) and v["evidence"] for v in verdicts)
+    boxes_ratio = [v for f, v in by_finding.items() if f.startswith("boxes: smart views find")][0]
+    assert boxes_ratio["reproduces"] and "5.00x" in boxes_ratio["evidence"]
+    assert by_finding["boxes: head-on is poor (far fewer true positives than smart)"]["reproduces"]
+    assert by_finding["cylinders: head-on is close to smart"]["reproduces"]
+    assert [v for f, v in by_finding.items() if "detector variant" in f][0]["reproduces"]
+    assert all(v["reproduces"] for f, v in by_finding.items() if "oracle" in f)
+    # a smart policy no better than random must be reported as not reproducing
+    res["boxes"]["policies"]["smart"] = _summary(210, 260, 0.21, (0.15, 0.27), {1: 0.8, 10: 0.2, 50: 0.05})
+    verdicts = {v["finding"]: v for v in offline.assess(res)}
+    assert not [v for f, v in verdicts.items() if f.startswith("boxes: smart views find")][0]["reproduces"]
+    assert not [v for f, v in verdicts.items() if f.startswith("boxes: smart's mean reward")][0]["reproduces"]
+
+
+def test_report_and_figures_are_written(tmp_path):
+    res = _results()
+    figs = offline.plot_figures(res, tmp_path, {"boxes": 5, "cylinders": 6})
+    assert all(p.is_file() and p.stat().st_size > 1000 for p in figs.values())
+    summary = {"command": "vpenv experiment offline --episodes 10", "episodes": 10, "seed": 0, "workers": 1, "wall_s": 60.0,
+               "results": res, "verdicts": offline.assess(res), "files": ["results.json"], "maps": {}}
+    text = offline.write_report(summary, tmp_path / "report.md").read_text()
+    assert "| boxes | smart | 1000 | 1100 |" in text and "5448 | 6123 | 0.89" in text
+    assert "**yes**" in text
+    table = offline.table1_markdown(res)
+    assert table.count("\n") == 1 + 2 * 5  # header, rule, 5 policies x 2 sets

@@ -1,0 +1,77 @@
+"""``vpenv experiment offline``: the paper's offline comparison (Table I, Figs. 4-6)."""
+
+from __future__ import annotations
+
+import argparse
+import shlex
+import sys
+
+NAME = "experiment"
+HELP = "the paper's experiments: `offline` runs Table I and Figs. 4-6 on the test split"
+DESCRIPTION = (
+    "offline: run random, head-on, smart, accuracy-map and oracle on the same seeded episodes of the test "
+    "split of boxes and of cylinders; write Table I beside the paper's, Figs. 4 (maps), 5 and 6 (score "
+    "histograms, top-n accuracy), results.json and report.md into OUT."
+)
+
+
+def _image_size(text: str) -> tuple[int, int]:
+    try:
+        w, h = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"image size must look like 320x240, got {text!r}") from None
+    if w <= 0 or h <= 0:
+        raise argparse.ArgumentTypeError(f"image size must be positive, got {text!r}")
+    return w, h
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    sub = parser.add_subparsers(dest="experiment", metavar="EXPERIMENT")
+    off = sub.add_parser("offline", help="Table I and Figs. 4-6 (paper Sec. V-B)", description=DESCRIPTION)
+    off.add_argument("--episodes", type=int, default=200, help="episodes per policy and object set (default: 200)")
+    off.add_argument("--seed", type=int, default=0, help="seed of episode 0 (default: 0)")
+    off.add_argument("--out", required=True, help="output folder")
+    off.add_argument("--workers", type=int, default=1, help="worker processes (default: 1)")
+    off.add_argument("--object-sets", default="boxes,cylinders", help="comma-separated object sets (default: boxes,cylinders)")
+    off.add_argument("--policies", default="random,head-on,smart,accuracy-map,oracle", help="comma-separated policy specs")
+    off.add_argument("--num-views", type=int, default=32, help="candidate views K (default: 32)")
+    off.add_argument("--image-size", type=_image_size, default=(320, 240), help="depth image WxH (default: 320x240)")
+    off.add_argument("--num-samples", type=int, default=200, help="detector samples per view (default: 200)")
+    off.add_argument("--noise", default="none", choices=["none", "gaussian"], help="depth noise (default: none)")
+    off.add_argument("--sampler", default="curvature", choices=["curvature", "normal"], help="detector variant (default: curvature)")
+    off.add_argument("--maps", nargs="*", default=None, help="map files for the Fig. 4 panel (default: the shipped maps)")
+    off.add_argument("--no-progress", action="store_true", help="no progress bars")
+
+
+def run(args: argparse.Namespace) -> int:
+    if getattr(args, "experiment", None) != "offline":
+        print("usage: vpenv experiment offline --out DIR [...] (see vpenv experiment --help)", file=sys.stderr)
+        return 2
+    from vpenv.experiments.offline import run_offline, table1_markdown
+
+    sets = [s.strip() for s in args.object_sets.split(",") if s.strip()]
+    policies = [p.strip() for p in args.policies.split(",") if p.strip()]
+    env_kwargs = {
+        "num_views": args.num_views,
+        "image_size": tuple(args.image_size),
+        "num_samples": args.num_samples,
+        "noise": args.noise,
+        "sampler": args.sampler,
+    }
+    command = (
+        f"vpenv experiment offline --episodes {args.episodes} --seed {args.seed} --out {shlex.quote(args.out)} "
+        f"--workers {args.workers} --object-sets {','.join(sets)} --policies {','.join(policies)} "
+        f"--num-views {args.num_views} --image-size {args.image_size[0]}x{args.image_size[1]} "
+        f"--num-samples {args.num_samples} --noise {args.noise} --sampler {args.sampler}"
+    )
+    summary = run_offline(
+        args.out, episodes=args.episodes, seed=args.seed, workers=args.workers, object_sets=sets,
+        policies=policies, env_kwargs=env_kwargs, maps_files=args.maps, command=command, progress=not args.no_progress,
+    )
+    print(table1_markdown(summary["results"]))
+    print()
+    for v in summary["verdicts"]:
+        mark = "n/a" if v["reproduces"] is None else ("yes" if v["reproduces"] else "NO ")
+        print(f"[{mark}] {v['finding']}: {v['evidence']}")
+    print(f"\nwrote {args.out}/report.md, results.json and figures")
+    return 0

@@ -1,0 +1,140 @@
+"""``vpenv maps build|fit|plot``: collect viewpoint-map data, smooth it into maps, draw Fig. 4."""
+
+from __future__ import annotations
+
+import argparse
+import math
+import shlex
+import sys
+import time
+from pathlib import Path
+
+NAME = "maps"
+HELP = "viewpoint maps: build from simulated views (build), re-smooth records (fit), draw Fig. 4 (plot)"
+DESCRIPTION = (
+    "build: render many hemisphere views of each training object, detect and label grasps, record the "
+    "viewpoint in each grasp's frame, and write the five smoothed maps (OUT) and the raw records "
+    "(OUT with .records.npz); resumable through OUT.parts/. fit: rebuild maps from a records file with "
+    "other smoothing/normalisation. plot: draw map files as the paper's Fig. 4."
+)
+
+
+def _add_map_params(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--bandwidth", type=float, default=math.sqrt(0.2), help="Gaussian sigma on angular distance, rad (default: sqrt(0.2), the paper's variance 0.2)")
+    parser.add_argument("--resolution", type=float, default=0.05, help="grid spacing, rad (default: 0.05)")
+    parser.add_argument("--normalisation", choices=["exposure", "raw"], default="exposure", help="exposure-normalised densities (default) or the paper's raw densities")
+    parser.add_argument("--exposure-floor", type=float, default=0.1, help="exposure floor as a fraction of uniform (default: 0.1)")
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    sub = parser.add_subparsers(dest="maps_command", metavar="ACTION")
+    b = sub.add_parser("build", help="collect map data from simulated views and write the maps", description=DESCRIPTION)
+    b.add_argument("--object-set", default="boxes", help="object set (its training split is used; default: boxes)")
+    b.add_argument("--sampler", default="curvature", choices=["curvature", "normal"], help="hand axis of the candidate search (default: curvature)")
+    b.add_argument("--views", type=int, default=80, help="views per object, drawn from 5 elevations x 120 azimuths (default: 80, the paper's)")
+    b.add_argument("--max-objects", type=int, default=0, help="use a seeded subset of this many training objects (default: 0 = all)")
+    b.add_argument("--seed", type=int, default=0, help="base seed (default: 0)")
+    b.add_argument("--workers", type=int, default=1, help="worker processes (default: 1)")
+    b.add_argument("--image-size", default="320x240", help="depth image WxH (default: 320x240)")
+    b.add_argument("--num-samples", type=int, default=200, help="candidate-sampler samples per view (default: 200)")
+    b.add_argument("--noise", default="none", choices=["none", "gaussian"], help="depth noise (default: none, as the env)")
+    b.add_argument("--exposure-grasps", type=int, default=64, help="ground-truth grasps per object for exposure (default: 64)")
+    b.add_argument("--out", required=True, help="maps file to write (.npz); records go to OUT with suffix .records.npz")
+    b.add_argument("--no-progress", action="store_true", help="no progress bar")
+    _add_map_params(b)
+    f = sub.add_parser("fit", help="build maps from a records file (other bandwidth / normalisation)")
+    f.add_argument("records", help="records file written by `vpenv maps build` (*.records.npz)")
+    f.add_argument("--out", required=True, help="maps file to write (.npz)")
+    _add_map_params(f)
+    p = sub.add_parser("plot", help="draw map files as the paper's Fig. 4 (one row per file)")
+    p.add_argument("files", nargs="+", help="maps files (.npz)")
+    p.add_argument("--out", required=True, help="image to write (.png, .pdf, ...)")
+    p.add_argument("--extent", type=float, default=None, help="show only |theta|, |phi| <= EXTENT rad (the paper shows 1.05)")
+
+
+def records_path(out: str | Path) -> Path:
+    """Where ``vpenv maps build --out OUT`` writes its records."""
+    out = Path(out)
+    stem = out.name[:-4] if out.name.endswith(".npz") else out.name
+    return out.with_name(stem + ".records.npz")
+
+
+def _params(args: argparse.Namespace):
+    from vpenv.maps.maps import MapParams
+
+    return MapParams(resolution=args.resolution, bandwidth=args.bandwidth, normalisation=args.normalisation, exposure_floor=args.exposure_floor)
+
+
+def _print_maps(vm, path: Path) -> None:
+    t, p, v = vm.best_view("tp_minus_fp")
+    ta, pa, va = vm.best_view("accuracy")
+    print(f"wrote {path}: {vm.label()}, {vm.info['objects']} objects, {vm.info['views']} views, "
+          f"{vm.info['detections']} detections ({vm.info['true_positives']} true), normalisation {vm.params.normalisation}")
+    print(f"  best TP-FP view (theta, phi) = ({t:.2f}, {p:.2f}) value {v:.4g}; best accuracy view ({ta:.2f}, {pa:.2f}) = {va:.3f}")
+
+
+def _build(args: argparse.Namespace) -> int:
+    from vpenv.maps.build import BuildConfig, build_records, parts_dir
+    from vpenv.maps.maps import ViewpointMaps
+
+    try:
+        width, height = (int(v) for v in args.image_size.lower().split("x"))
+    except ValueError:
+        print(f"error: --image-size must look like 320x240, got {args.image_size!r}", file=sys.stderr)
+        return 2
+    config = BuildConfig(
+        object_set=args.object_set, sampler=args.sampler, views=args.views, seed=args.seed,
+        max_objects=args.max_objects, width=width, height=height, num_samples=args.num_samples,
+        noise=args.noise, exposure_grasps=args.exposure_grasps,
+    )
+    params = _params(args)
+    out = Path(args.out)
+    start = time.perf_counter()
+    records, stats = build_records(config, parts_dir(out), workers=args.workers, progress=not args.no_progress)
+    records.meta["command"] = (
+        f"vpenv maps build --object-set {shlex.quote(args.object_set)} --sampler {args.sampler} --views {args.views} "
+        f"--max-objects {args.max_objects} --seed {args.seed} --workers {args.workers} --image-size {args.image_size} "
+        f"--num-samples {args.num_samples} --noise {args.noise} --exposure-grasps {args.exposure_grasps} "
+        f"--normalisation {args.normalisation} --out {shlex.quote(str(out))}"
+    )
+    records.meta["collect_minutes"] = round(stats["seconds"] / 60.0, 2)
+    records.meta["workers"] = stats["workers"]
+    records.save(records_path(out))
+    vm = ViewpointMaps.from_records(records, params)
+    vm.info["build_minutes"] = round((time.perf_counter() - start) / 60.0, 2)
+    vm.save(out)
+    print(f"objects: {stats['objects']} ({stats['skipped']} resumed from {parts_dir(out)}), "
+          f"collected in {stats['seconds'] / 60:.1f} min on {stats['workers']} worker(s)")
+    print(f"records: {records_path(out)} {records.summary()}")
+    _print_maps(vm, out)
+    return 0
+
+
+def _fit(args: argparse.Namespace) -> int:
+    from vpenv.maps.data import MapRecords
+    from vpenv.maps.maps import ViewpointMaps
+
+    vm = ViewpointMaps.from_records(MapRecords.load(args.records), _params(args))
+    _print_maps(vm, vm.save(args.out))
+    return 0
+
+
+def _plot(args: argparse.Namespace) -> int:
+    from vpenv.maps.maps import ViewpointMaps
+    from vpenv.maps.plot import plot_maps
+
+    maps = [ViewpointMaps.load(f) for f in args.files]
+    path = plot_maps(maps, args.out, extent=args.extent)
+    for f, vm in zip(args.files, maps):
+        t, p, v = vm.best_view()
+        print(f"{f}: {vm.label()} best TP-FP view ({t:.2f}, {p:.2f}) = {v:.4g}")
+    print(f"wrote {path}")
+    return 0
+
+
+def run(args: argparse.Namespace) -> int:
+    actions = {"build": _build, "fit": _fit, "plot": _plot}
+    if getattr(args, "maps_command", None) not in actions:
+        print("usage: vpenv maps {build,fit,plot} ... (see vpenv maps --help)", file=sys.stderr)
+        return 2
+    return actions[args.maps_command](args)

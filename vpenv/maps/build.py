@@ -1,0 +1,324 @@
+"""Collect viewpoint-map data (paper Sec. IV-B): many views of each training object.
+
+For every object of the set: place it on the table (:class:`vpenv.sim.Scene`), pick ``views``
+of the BigBIRD-like grid of hemisphere viewpoints (5 elevations x 120 azimuths) with the
+seeded generator, render each (camera looking at the object's centre from 0.30-0.45 m), detect
+grasps on the object and label them against its mesh, and record per detection the viewpoint's
+``(theta, phi)`` in that grasp's frame, its score and its label. For exposure normalisation,
+a fixed set of ground-truth grasps of the object (sampled once on its mesh surface) gives, for
+each view, the relative directions that view exposed.
+
+Objects are independent: each gets its own generator ``default_rng([seed, object_index])``,
+so the result does not depend on the number of workers or on resuming. Each finished object is
+written to ``<out>.parts/NNN.npz``; a restarted build skips those and merges all at the end.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import multiprocessing as mp
+import os
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from vpenv.geometry import viewpoint_angles
+from vpenv.maps.data import MapRecords
+
+#: BigBIRD-like view grid: elevations (deg) and number of turntable azimuths.
+DEFAULT_ELEVATIONS_DEG: tuple[float, ...] = (10.0, 27.5, 45.0, 62.5, 80.0)
+DEFAULT_AZIMUTHS = 120
+
+
+@dataclass(frozen=True)
+class BuildConfig:
+    """What to collect (saved with the data; a resumed build must use the same).
+
+    Attributes:
+        object_set: object-set spec (training split is used).
+        sampler: hand axis of the candidate sampler, ``curvature`` or ``normal``.
+        views: views per object, drawn without replacement from the view grid.
+        seed: base seed.
+        max_objects: use at most this many training objects (a seeded subset); 0 = all.
+        width, height: image size.
+        distance: (min, max) camera distance from the object's centre (m).
+        elevations_deg, azimuths: the view grid.
+        num_samples: candidate-sampler samples per view.
+        noise: depth-camera noise model name.
+        exposure_grasps: ground-truth grasps per object used for exposure.
+        object_margin: candidates whose grasp centre lies farther than this (m) outside the
+            object's bounding box are dropped (grasps on the table are not the object's).
+        channels: classifier channel variant (``None`` = the shipped default).
+        set_seed: seed of the object set.
+    """
+
+    object_set: str = "boxes"
+    sampler: str = "curvature"
+    views: int = 80
+    seed: int = 0
+    max_objects: int = 0
+    width: int = 320
+    height: int = 240
+    distance: tuple[float, float] = (0.30, 0.45)
+    elevations_deg: tuple[float, ...] = DEFAULT_ELEVATIONS_DEG
+    azimuths: int = DEFAULT_AZIMUTHS
+    num_samples: int = 200
+    noise: str = "none"
+    exposure_grasps: int = 64
+    object_margin: float = 0.01
+    channels: int | None = None
+    set_seed: int = 0
+
+    def __post_init__(self) -> None:
+        if self.sampler not in ("curvature", "normal"):
+            raise ValueError(f"sampler must be 'curvature' or 'normal', got {self.sampler!r}")
+        grid = len(self.elevations_deg) * self.azimuths
+        if not 1 <= self.views <= grid:
+            raise ValueError(f"views must be in [1, {grid}] (the view grid), got {self.views}")
+        if self.max_objects < 0:
+            raise ValueError(f"max_objects must be >= 0, got {self.max_objects}")
+        lo, hi = self.distance
+        if not 0 < lo <= hi:
+            raise ValueError(f"distance must be (min, max) with 0 < min <= max, got {self.distance}")
+        if self.exposure_grasps < 1 or self.num_samples < 1:
+            raise ValueError("exposure_grasps and num_samples must be positive")
+        object.__setattr__(self, "distance", (float(lo), float(hi)))
+        object.__setattr__(self, "elevations_deg", tuple(float(e) for e in self.elevations_deg))
+
+    def to_dict(self) -> dict[str, Any]:
+        d = asdict(self)
+        d["distance"] = list(self.distance)
+        d["elevations_deg"] = list(self.elevations_deg)
+        return d
+
+    def digest(self) -> str:
+        """Hash of the configuration (parts of a different configuration are not mixed in)."""
+        return hashlib.sha256(json.dumps(self.to_dict(), sort_keys=True).encode()).hexdigest()[:16]
+
+
+def view_grid(elevations_deg: Sequence[float], azimuths: int) -> np.ndarray:
+    """``(E * A, 3)`` unit directions (world, z up) of the hemisphere view grid."""
+    elev = np.deg2rad(np.asarray(elevations_deg, dtype=np.float64))
+    azim = np.arange(azimuths) * (2 * np.pi / azimuths)
+    e, a = np.meshgrid(elev, azim, indexing="ij")
+    return np.stack([np.cos(e) * np.cos(a), np.cos(e) * np.sin(a), np.sin(e)], axis=-1).reshape(-1, 3)
+
+
+def select_objects(config: BuildConfig) -> list:
+    """The training objects this configuration uses (a seeded subset when ``max_objects``)."""
+    from vpenv.objects import load_object_set
+
+    models = load_object_set(config.object_set, split="train", seed=config.set_seed)
+    if not models:
+        raise ValueError(f"object set {config.object_set!r} has no training objects")
+    if config.max_objects and config.max_objects < len(models):
+        rng = np.random.default_rng([config.seed, 7919])
+        keep = np.sort(rng.choice(len(models), size=config.max_objects, replace=False))
+        models = [models[i] for i in keep]
+    return models
+
+
+class ObjectCollector:
+    """Renders and detects on one object at a time (one per worker process)."""
+
+    def __init__(self, config: BuildConfig) -> None:
+        from vpenv.grasp.classifier import load_default_classifier
+        from vpenv.grasp.detector import GraspDetector
+        from vpenv.grasp.hand import HandGeometry
+        from vpenv.grasp.sampler import CandidateSampler, SamplerParams
+        from vpenv.sim import CameraIntrinsics, DepthCamera
+
+        self.config = config
+        self.hand = HandGeometry()
+        params = SamplerParams(num_samples=config.num_samples, hand_axis=config.sampler)
+        self.sampler = CandidateSampler(self.hand, params)
+        self.detector = GraspDetector(self.sampler, load_default_classifier(config.channels))
+        self.camera = DepthCamera(CameraIntrinsics(width=config.width, height=config.height), noise=config.noise)
+        self.grid = view_grid(config.elevations_deg, config.azimuths)
+
+    def exposure_grasps(self, ground_truth, rng: np.random.Generator):
+        """Up to ``exposure_grasps`` true grasps sampled on the object's mesh surface."""
+        from vpenv.grasp.grasps import GraspSet
+
+        surface = ground_truth.surface_cloud()
+        found: list = []
+        for _ in range(4):  # a few rounds in case one draw yields too few true grasps
+            candidates = self.sampler.sample(surface, rng)
+            if len(candidates):
+                labels = np.asarray(ground_truth.label(candidates), dtype=bool)
+                found.append(candidates.subset(labels))
+            if sum(len(g) for g in found) >= self.config.exposure_grasps:
+                break
+        grasps = GraspSet.concatenate(found)
+        if len(grasps) > self.config.exposure_grasps:
+            grasps = grasps.subset(np.sort(rng.choice(len(grasps), self.config.exposure_grasps, replace=False)))
+        return grasps
+
+    def collect(self, model, object_index: int, progress: Callable[[], None] | None = None) -> MapRecords:
+        """All records of one object (``object_index`` seeds its generator)."""
+        from vpenv.grasp.ground_truth import MeshGroundTruth
+        from vpenv.sim import Scene
+
+        cfg = self.config
+        rng = np.random.default_rng([cfg.seed, int(object_index)])
+        det: dict[str, list] = {k: [] for k in ("theta", "phi", "score", "label", "view")}
+        exp: dict[str, list] = {"theta": [], "phi": []}
+        with Scene() as scene:
+            placed = scene.add_object(model, rng)
+            mesh = placed.mesh_world
+            lo, hi = mesh.bounds
+            centre = 0.5 * (lo + hi)
+            radius = 0.5 * float(np.linalg.norm(hi - lo)) + cfg.object_margin
+            ground_truth = MeshGroundTruth(mesh, self.hand)
+            gt_grasps = self.exposure_grasps(ground_truth, rng)
+            view_index = np.sort(rng.choice(len(self.grid), size=cfg.views, replace=False))
+            distances = rng.uniform(cfg.distance[0], cfg.distance[1], size=cfg.views)
+            margin = cfg.object_margin
+            hand_depth = self.hand.hand_depth
+
+            def on_object(grasps):
+                c = grasps.positions + grasps.approaches * (hand_depth / 2.0)
+                return np.all((c >= lo - margin) & (c <= hi + margin), axis=1)
+
+            for v, (gi, dist) in enumerate(zip(view_index, distances)):
+                position = centre + dist * self.grid[gi]
+                image = self.camera.render(scene, position, centre, rng)
+                cloud = image.to_point_cloud()
+                detection = self.detector.detect(cloud, rng, centre, radius, keep=on_object, ground_truth=ground_truth)
+                grasps = detection.candidates
+                if len(grasps):
+                    theta, phi = viewpoint_angles(grasps.poses, position, hand_depth)
+                    det["theta"].append(theta)
+                    det["phi"].append(phi)
+                    det["score"].append(grasps.scores)
+                    det["label"].append(grasps.labels)
+                    det["view"].append(np.full(len(grasps), v))
+                if len(gt_grasps):
+                    theta, phi = viewpoint_angles(gt_grasps.poses, position, hand_depth)
+                    exp["theta"].append(theta)
+                    exp["phi"].append(phi)
+                if progress is not None:
+                    progress()
+        cat = lambda xs, dtype=np.float64: np.concatenate(xs).astype(dtype) if xs else np.zeros(0, dtype)  # noqa: E731
+        n_det = sum(len(x) for x in det["theta"])
+        return MapRecords(
+            det_theta=cat(det["theta"]),
+            det_phi=cat(det["phi"]),
+            det_score=cat(det["score"]),
+            det_label=cat(det["label"], bool),
+            det_object=np.zeros(n_det, np.int32),
+            det_view=cat(det["view"], np.int32),
+            exp_theta=cat(exp["theta"]),
+            exp_phi=cat(exp["phi"]),
+            exp_object=np.zeros(sum(len(x) for x in exp["theta"]), np.int32),
+            object_names=[model.name],
+            object_views=[cfg.views],
+            object_gt_grasps=[len(gt_grasps)],
+            meta={"category": model.category},
+        )
+
+
+# -- worker processes ------------------------------------------------------------------------
+_WORKER: dict[str, Any] = {}
+
+
+def _init_worker(config_dict: dict[str, Any]) -> None:
+    os.environ["OMP_NUM_THREADS"] = "1"
+    import torch
+
+    torch.set_num_threads(1)
+    config = _config_from_dict(config_dict)
+    _WORKER["collector"] = ObjectCollector(config)
+    _WORKER["objects"] = select_objects(config)
+
+
+def _collect_in_worker(task: tuple[int, str]) -> tuple[int, float]:
+    index, part_path = task
+    start = time.perf_counter()
+    records = _WORKER["collector"].collect(_WORKER["objects"][index], index)
+    records.save(part_path)
+    return index, time.perf_counter() - start
+
+
+def _config_from_dict(d: dict[str, Any]) -> BuildConfig:
+    d = dict(d)
+    d["distance"] = tuple(d["distance"])
+    d["elevations_deg"] = tuple(d["elevations_deg"])
+    return BuildConfig(**d)
+
+
+def parts_dir(out: str | os.PathLike) -> Path:
+    """Folder of the per-object partial results of a build writing ``out``."""
+    out = Path(out)
+    return out.with_name(out.name + ".parts")
+
+
+def build_records(
+    config: BuildConfig,
+    parts: str | os.PathLike,
+    workers: int = 1,
+    progress: bool = True,
+) -> tuple[MapRecords, dict[str, Any]]:
+    """Collect (or resume collecting) the records of ``config`` in the folder ``parts``.
+
+    Finished objects (``parts/NNN.npz``) are skipped. The folder's ``config.json`` must match
+    ``config``; a different configuration raises instead of mixing data.
+
+    Returns:
+        The merged records and build statistics (objects, skipped, seconds, worker count).
+    """
+    if int(workers) != workers or workers < 1:
+        raise ValueError(f"workers must be a positive integer, got {workers}")
+    parts = Path(parts)
+    parts.mkdir(parents=True, exist_ok=True)
+    config_path = parts / "config.json"
+    if config_path.is_file():
+        previous = json.loads(config_path.read_text())
+        if previous.get("digest") != config.digest():
+            raise ValueError(
+                f"{parts} holds partial results of a different configuration ({previous.get('config')}); "
+                "remove the folder or choose another --out"
+            )
+    else:
+        config_path.write_text(json.dumps({"digest": config.digest(), "config": config.to_dict()}, indent=1))
+    models = select_objects(config)
+    paths = [parts / f"{i:03d}.npz" for i in range(len(models))]
+    todo = [i for i, p in enumerate(paths) if not p.is_file()]
+    start = time.perf_counter()
+    if todo:
+        from tqdm import tqdm
+
+        bar = tqdm(total=len(todo) * config.views, desc=f"{config.object_set}/{config.sampler} views", unit="view", disable=not progress)
+        if workers == 1:
+            import torch
+
+            threads = torch.get_num_threads()
+            torch.set_num_threads(1)
+            try:
+                collector = ObjectCollector(config)
+                for i in todo:
+                    collector.collect(models[i], i, progress=lambda: bar.update(1)).save(paths[i])
+            finally:
+                torch.set_num_threads(threads)
+        else:
+            ctx = mp.get_context("spawn")
+            with ctx.Pool(min(int(workers), len(todo)), initializer=_init_worker, initargs=(config.to_dict(),)) as pool:
+                for _ in pool.imap_unordered(_collect_in_worker, [(i, str(paths[i])) for i in todo]):
+                    bar.update(config.views)
+        bar.close()
+    seconds = time.perf_counter() - start
+    loaded = [MapRecords.load(p) for p in paths]
+    categories = sorted({r.meta.get("category", "?") for r in loaded})
+    meta = {
+        "category": categories[0] if len(categories) == 1 else ",".join(categories),
+        "sampler": config.sampler,
+        "config": config.to_dict(),
+    }
+    records = MapRecords.concatenate(loaded, meta=meta)
+    stats = {"objects": len(models), "skipped": len(models) - len(todo), "collected": len(todo), "seconds": seconds, "workers": int(workers)}
+    return records, stats
