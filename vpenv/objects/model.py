@@ -95,7 +95,7 @@ def convex_decomposition(mesh: trimesh.Trimesh, resolution: int = 100_000, conca
         log_path = _cache_dir() / f"log_{token}.txt"
         mesh.export(str(in_path))
         try:
-            with _silence_stdout():  # V-HACD prints its whole log to the C stdout
+            with silence_c_stdout():  # V-HACD prints its whole log to the C stdout
                 pybullet.vhacd(str(in_path), str(tmp_out), str(log_path), resolution=resolution,
                                concavity=concavity, maxNumVerticesPerCH=64)
             if not tmp_out.exists():
@@ -111,7 +111,7 @@ def convex_decomposition(mesh: trimesh.Trimesh, resolution: int = 100_000, conca
 
 
 @contextlib.contextmanager
-def _silence_stdout() -> Iterator[None]:
+def silence_c_stdout() -> Iterator[None]:
     """Redirect the process's file descriptor 1 to /dev/null (C libraries print there)."""
     sys.stdout.flush()
     fd = 1  # C code writes to descriptor 1 whatever sys.stdout is

@@ -2,8 +2,10 @@
 
 The view uses :func:`vpenv.geometry.look_at` (OpenCV frame, image up = world z with the same
 fallbacks), so ``DepthImage.pose`` is exactly ``look_at(position, target)``. Rendering is
-TinyRenderer (CPU, deterministic); ``renderer="egl"`` loads PyBullet's EGL plugin into the scene
-when it can and otherwise warns once and falls back to TinyRenderer.
+TinyRenderer (CPU, deterministic, exact to float precision). A scene made with ``Scene(egl=True)``
+renders through PyBullet's EGL plugin instead (GPU where there is one; its 24-bit depth buffer is
+accurate to about 0.1 mm). A camera asking for ``renderer="egl"`` on a scene without the plugin
+warns once and uses TinyRenderer.
 """
 
 from __future__ import annotations
@@ -80,12 +82,13 @@ class DepthCamera:
         return pose
 
     def _renderer_flag(self, scene: Scene) -> int:
-        if self.renderer == "egl":
-            if scene.enable_egl():
-                return pybullet.ER_BULLET_HARDWARE_OPENGL
-            if not self._warned_egl:
-                warnings.warn("EGL renderer plugin unavailable here; falling back to TinyRenderer", RuntimeWarning, stacklevel=3)
-                self._warned_egl = True
+        # A scene with the EGL plugin loaded renders every request through it.
+        if scene.egl_enabled:
+            return pybullet.ER_BULLET_HARDWARE_OPENGL
+        if self.renderer == "egl" and not self._warned_egl:
+            warnings.warn("this scene has no EGL renderer (create it with Scene(egl=True) where EGL exists); "
+                          "falling back to TinyRenderer", RuntimeWarning, stacklevel=3)
+            self._warned_egl = True
         return pybullet.ER_TINY_RENDERER
 
     def render(self, scene: Scene, position: ArrayLike, target: ArrayLike, rng: np.random.Generator | None = None) -> DepthImage:

@@ -37,21 +37,20 @@ def backproject(depth: NDArray, intrinsics: CameraIntrinsics) -> NDArray[np.floa
 
 def _pick_tangent(points: NDArray, axis: int, limit: NDArray) -> NDArray:
     """Difference to the nearer-in-depth neighbour along ``axis``; NaN where none is close enough."""
-    pad = [(0, 0)] * 3
-    pad[axis] = (1, 1)
-    padded = np.pad(points, pad, constant_values=np.nan)
-    n = points.shape[axis]
-    fwd = np.take(padded, np.arange(2, n + 2), axis=axis) - points
-    bwd = points - np.take(padded, np.arange(0, n), axis=axis)
-    jump_f = np.abs(fwd[..., 2])
-    jump_b = np.abs(bwd[..., 2])
-    jump_f = np.where(np.isnan(jump_f), np.inf, jump_f)
-    jump_b = np.where(np.isnan(jump_b), np.inf, jump_b)
-    use_fwd = jump_f <= jump_b
-    tangent = np.where(use_fwd[..., None], fwd, bwd)
-    jump = np.minimum(jump_f, jump_b)
-    tangent[~(jump <= limit)] = np.nan
-    return tangent
+    pts = points if axis == 1 else points.transpose(1, 0, 2)
+    lim = limit if axis == 1 else limit.T
+    diff = pts[:, 1:] - pts[:, :-1]  # diff[:, j] = P[j + 1] - P[j]
+    step = np.abs(diff[..., 2])
+    step[np.isnan(step)] = np.inf
+    rows, cols = pts.shape[:2]
+    inf_col = np.full((rows, 1), np.inf)
+    step_fwd = np.concatenate([step, inf_col], axis=1)  # forward step at j
+    step_bwd = np.concatenate([inf_col, step], axis=1)  # backward step at j
+    use_fwd = step_fwd <= step_bwd
+    nan_col = np.full((rows, 1, 3), np.nan)
+    tangent = np.where(use_fwd[..., None], np.concatenate([diff, nan_col], axis=1), np.concatenate([nan_col, diff], axis=1))
+    tangent[~(np.minimum(step_fwd, step_bwd) <= lim)] = np.nan
+    return tangent if axis == 1 else tangent.transpose(1, 0, 2)
 
 
 def estimate_normals(
@@ -71,23 +70,27 @@ def estimate_normals(
     if not 0.0 < max_incidence_deg < 90.0:
         raise ValueError(f"max_incidence_deg must lie in (0, 90), got {max_incidence_deg}")
     z = points[..., 2]
-    footprint = z / min(intrinsics.fx, intrinsics.fy)  # metres per pixel at that depth
-    limit = footprint * math.tan(math.radians(max_incidence_deg))
+    limit = z * (math.tan(math.radians(max_incidence_deg)) / min(intrinsics.fx, intrinsics.fy))
     with np.errstate(invalid="ignore"):
-        du = _pick_tangent(points, axis=1, limit=limit)
-        dv = _pick_tangent(points, axis=0, limit=limit)
-        normals = np.cross(du, dv)
-        norm = np.linalg.norm(normals, axis=-1)
-        ok = np.isfinite(norm) & (norm > 0)
-        normals = np.where(ok[..., None], normals / np.where(ok, norm, 1.0)[..., None], 0.0)
+        a = _pick_tangent(points, axis=1, limit=limit)
+        b = _pick_tangent(points, axis=0, limit=limit)
+        normals = np.empty_like(a)
+        normals[..., 0] = a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1]
+        normals[..., 1] = a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2]
+        normals[..., 2] = a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
         # face the camera (at the origin): dot(n, -p) >= 0
-        flip = np.einsum("hwc,hwc->hw", normals, points) > 0
-        normals[flip] *= -1.0
+        facing = normals[..., 0] * points[..., 0] + normals[..., 1] * points[..., 1] + normals[..., 2] * points[..., 2]
+        norm = np.sqrt(np.einsum("hwc,hwc->hw", normals, normals))
+        ok = np.isfinite(norm) & (norm > 0)
+        scale = np.where(ok, -np.sign(facing) / np.where(ok, norm, 1.0), 0.0)
+        scale[ok & (facing == 0)] = 1.0 / norm[ok & (facing == 0)]
+        normals *= scale[..., None]
+        normals[~ok] = 0.0
         if normal_window > 1:
             summed = np.stack([uniform_filter(normals[..., c], size=normal_window, mode="constant") for c in range(3)], -1)
-            norm = np.linalg.norm(summed, axis=-1)
+            norm = np.sqrt(np.einsum("hwc,hwc->hw", summed, summed))
             ok &= norm > 1e-9
-            normals = np.where(ok[..., None], summed / np.where(ok, norm, 1.0)[..., None], 0.0)
+            normals = summed / np.where(ok, norm, 1.0)[..., None]
     normals[~ok] = np.nan
     return normals
 

@@ -4,7 +4,10 @@
 * ``gaussian``: axial Gaussian noise whose deviation grows with depth,
   ``sigma(z) = sigma_base + sigma_quad * (z - z_ref)^2`` (the form Nguyen, Izadi & Lovell 2012
   fitted for structured-light sensors; the default numbers are chosen for a short-range
-  SR300-like sensor, not fitted to one), plus dropouts: pixels seen at grazing incidence are lost
+  SR300-like sensor, not fitted to one). The noise is spatially correlated like a real sensor's
+  filtered output (and Dex-Net's Gaussian-process noise): unit Gaussians drawn on a grid every
+  ``correlation_fraction * width`` pixels, bilinearly interpolated, times ``sigma(z)``; plus white
+  noise of ``sigma_white``. Dropouts: pixels seen at grazing incidence are lost
   with a probability rising linearly from ``grazing_start_deg`` to 1 at ``grazing_end_deg``, and
   pixels on a depth edge (a neighbour farther than ``edge_jump`` in depth, or missing) are lost
   with probability ``edge_dropout``.
@@ -19,6 +22,7 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy.ndimage import zoom
 
 from vpenv.sim.depth import backproject, estimate_normals
 from vpenv.sim.intrinsics import CameraIntrinsics
@@ -47,14 +51,18 @@ class GaussianNoise:
     sigma_base: float = 0.0008
     sigma_quad: float = 0.0019
     z_ref: float = 0.4
+    correlation_fraction: float = 1.0 / 160.0
+    sigma_white: float = 0.0002
     grazing_start_deg: float = 70.0
     grazing_end_deg: float = 85.0
     edge_jump: float = 0.01
     edge_dropout: float = 0.5
 
     def __post_init__(self) -> None:
-        if self.sigma_base < 0 or self.sigma_quad < 0:
+        if self.sigma_base < 0 or self.sigma_quad < 0 or self.sigma_white < 0:
             raise ValueError("noise deviations must be >= 0")
+        if not 0.0 < self.correlation_fraction <= 1.0:
+            raise ValueError("correlation_fraction must lie in (0, 1]")
         if not 0.0 < self.grazing_start_deg < self.grazing_end_deg <= 90.0:
             raise ValueError("need 0 < grazing_start_deg < grazing_end_deg <= 90")
         if not 0.0 <= self.edge_dropout <= 1.0:
@@ -88,9 +96,13 @@ class GaussianNoise:
         if not isinstance(rng, np.random.Generator):
             raise ValueError("the gaussian noise model needs an rng (numpy.random.Generator) to draw from")
         depth = np.asarray(depth, dtype=np.float64)
-        gauss = rng.standard_normal(depth.shape)
+        height, width = depth.shape
+        cell = max(1, int(round(self.correlation_fraction * width)))
+        coarse = rng.standard_normal((height // cell + 2, width // cell + 2))
+        white = rng.standard_normal(depth.shape)
         uniform = rng.random(depth.shape)
-        noisy = depth + gauss * self.sigma(depth)
+        field = zoom(coarse, cell, order=1, grid_mode=False)[:height, :width] if cell > 1 else coarse[:height, :width]
+        noisy = depth + field * self.sigma(depth) + white * self.sigma_white
         noisy[uniform < self.dropout_probability(depth, intrinsics)] = np.nan
         return noisy.astype(np.float32)
 

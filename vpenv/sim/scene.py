@@ -10,8 +10,11 @@ pose (when sampled), the yaw (when not given), the xy offset (when ``xy_range > 
 
 from __future__ import annotations
 
+import contextlib
 import os
 import tempfile
+import warnings
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
@@ -24,7 +27,7 @@ from pybullet_utils.bullet_client import BulletClient
 from scipy.spatial.transform import Rotation
 
 from vpenv.geometry import make_pose, transform_points
-from vpenv.objects.model import ObjectModel, _mesh_digest, write_parts_obj
+from vpenv.objects.model import ObjectModel, silence_c_stdout, write_parts_obj
 from vpenv.sim.bullet import client_id, direct_client
 
 COLLISION_MODES = ("parts", "mesh", "none")
@@ -55,6 +58,19 @@ class PlacedObject:
     def position(self) -> NDArray[np.float64]:
         """World position of the object frame's origin."""
         return self.pose[:3, 3].copy()
+
+
+@contextlib.contextmanager
+def _temporary_obj(parts: list[trimesh.Trimesh]) -> Iterator[Path]:
+    """An OBJ file holding ``parts`` (one group each) that is deleted afterwards."""
+    fd, name = tempfile.mkstemp(prefix="vpenv_shape_", suffix=".obj")
+    os.close(fd)
+    path = Path(name)
+    try:
+        write_parts_obj(parts, path)
+        yield path
+    finally:
+        path.unlink(missing_ok=True)
 
 
 def _rotation_z(angle: float) -> NDArray[np.float64]:
@@ -102,15 +118,29 @@ def resting_pose(
 class Scene:
     """One PyBullet DIRECT world: an optional table (top at z = 0) and placed objects.
 
+    ``egl=True`` loads PyBullet's EGL renderer plugin (GPU rendering where available) for
+    cameras with ``renderer="egl"``; it warns and leaves TinyRenderer in use when it cannot.
+
     Use as a context manager or call :meth:`close`; ``close`` is idempotent.
     """
 
-    def __init__(self, table: bool = True, table_size: tuple[float, float] = (1.0, 1.0), table_thickness: float = 0.02) -> None:
+    def __init__(
+        self,
+        table: bool = True,
+        table_size: tuple[float, float] = (1.0, 1.0),
+        table_thickness: float = 0.02,
+        egl: bool = False,
+    ) -> None:
         self._client: BulletClient | None = direct_client()
         self._objects: list[PlacedObject] = []
         self._shape_cache: dict[tuple[int, str], tuple[ObjectModel, int, int]] = {}
         self.table_id: int | None = None
-        self._egl: bool | None = None
+        self._egl = False
+        if egl:  # the plugin must be loaded before any visual shape exists
+            self._egl = self._load_egl()
+            if not self._egl:
+                warnings.warn("PyBullet's EGL renderer plugin could not be loaded; cameras will use TinyRenderer",
+                              RuntimeWarning, stacklevel=2)
         if table:
             half = [table_size[0] / 2.0, table_size[1] / 2.0, table_thickness / 2.0]
             col = self.client.createCollisionShape(pybullet.GEOM_BOX, halfExtents=half)
@@ -145,20 +175,22 @@ class Scene:
         self._objects.clear()
         self._shape_cache.clear()
 
-    def enable_egl(self) -> bool:
-        """Load PyBullet's EGL renderer plugin into this scene's client; False where unavailable."""
-        if self._egl is None:
-            import importlib.util
-
-            spec = importlib.util.find_spec("eglRenderer")
-            plugin = -1
-            if spec is not None and spec.origin:
-                try:
-                    plugin = self.client.loadPlugin(spec.origin, "_eglRendererPlugin")
-                except pybullet.error:
-                    plugin = -1
-            self._egl = plugin >= 0
+    @property
+    def egl_enabled(self) -> bool:
+        """Whether the EGL renderer plugin is loaded (``Scene(egl=True)`` where available)."""
         return self._egl
+
+    def _load_egl(self) -> bool:
+        import importlib.util
+
+        spec = importlib.util.find_spec("eglRenderer")
+        if spec is None or not spec.origin:
+            return False
+        try:
+            with silence_c_stdout():  # the plugin prints its GL driver banner
+                return self.client.loadPlugin(spec.origin, "_eglRendererPlugin") >= 0
+        except pybullet.error:
+            return False
 
     def __enter__(self) -> "Scene":
         return self
@@ -185,11 +217,15 @@ class Scene:
             return cached[1], cached[2]
         client = self.client
         mesh = model.mesh
-        vis = client.createVisualShape(
-            pybullet.GEOM_MESH,
-            vertices=np.asarray(mesh.vertices, dtype=np.float64).tolist(),
-            indices=np.asarray(mesh.faces, dtype=np.int64).reshape(-1).tolist(),
-        )
+        if self._egl:  # the EGL plugin reads visual meshes only from files
+            with _temporary_obj([mesh]) as path:
+                vis = client.createVisualShape(pybullet.GEOM_MESH, fileName=str(path))
+        else:
+            vis = client.createVisualShape(
+                pybullet.GEOM_MESH,
+                vertices=np.asarray(mesh.vertices, dtype=np.float64).tolist(),
+                indices=np.asarray(mesh.faces, dtype=np.int64).reshape(-1).tolist(),
+            )
         if collision == "none":
             col = -1
         elif collision == "mesh":  # exact triangle mesh: static bodies only
@@ -204,12 +240,8 @@ class Scene:
             if len(parts) == 1:
                 col = client.createCollisionShape(pybullet.GEOM_MESH, vertices=np.asarray(parts[0].vertices).tolist())
             else:  # PyBullet makes a compound of convex hulls, one per OBJ group
-                fd, name = tempfile.mkstemp(prefix=f"vpenv_parts_{_mesh_digest(mesh)}_", suffix=".obj")
-                os.close(fd)
-                path = Path(name)
-                write_parts_obj(parts, path)
-                col = client.createCollisionShape(pybullet.GEOM_MESH, fileName=str(path))
-                path.unlink(missing_ok=True)
+                with _temporary_obj(parts) as path:
+                    col = client.createCollisionShape(pybullet.GEOM_MESH, fileName=str(path))
         if vis < 0 or (collision != "none" and col < 0):
             raise RuntimeError(f"PyBullet could not create shapes for {model.name}")
         self._shape_cache[key] = (model, col, vis)
