@@ -84,7 +84,7 @@ class GaussianNoise:
         span = self.grazing_end_deg - self.grazing_start_deg
         grazing = np.clip((incidence - self.grazing_start_deg) / span, 0.0, 1.0)
         grazing = np.where(np.isnan(incidence), 1.0, grazing)  # no normal: an edge or a speck
-        padded = np.pad(depth, 1, constant_values=np.nan)
+        padded = np.pad(depth, 1, mode="edge")  # the image border is not a depth edge
         neighbours = np.stack([padded[:-2, 1:-1], padded[2:, 1:-1], padded[1:-1, :-2], padded[1:-1, 2:]])
         with np.errstate(invalid="ignore"):
             step = np.abs(neighbours - depth[None])
