@@ -1,0 +1,71 @@
+"""``vpenv evaluate``: run viewpoint policies on the same seeded episodes and print Table I."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+NAME = "evaluate"
+HELP = "compare viewpoint policies on seeded ViewpointGrasp-v0 episodes (Table I, top-n curves)"
+DESCRIPTION = (
+    "Run each policy on the same seeded episodes (episode i is reset with seed+i for every policy), "
+    "print a table like the paper's Table I (true positives, positives, accuracy, mean reward with a "
+    "95% CI, top-n accuracy) and write OUT/results.json, OUT/score_histograms.png and "
+    "OUT/topn_accuracy.png."
+)
+
+
+def _image_size(text: str) -> tuple[int, int]:
+    try:
+        w, h = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"image size must look like 320x240, got {text!r}") from None
+    if w <= 0 or h <= 0:
+        raise argparse.ArgumentTypeError(f"image size must be positive, got {text!r}")
+    return w, h
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--object-set", default="boxes", help="boxes, cylinders, pybullet, dir:PATH, or several joined by commas (default: boxes)")
+    parser.add_argument("--split", default="test", choices=["train", "test"], help="object split (default: test)")
+    parser.add_argument("--policies", default="random,head-on,oracle", help="comma-separated: random, head-on, oracle, smart, accuracy-map, learned:PATH")
+    parser.add_argument("--episodes", type=int, default=100, help="episodes per policy (default: 100)")
+    parser.add_argument("--seed", type=int, default=0, help="seed of episode 0 (default: 0)")
+    parser.add_argument("--out", required=True, help="output folder for results.json and the plots")
+    parser.add_argument("--workers", type=int, default=1, help="worker processes (default: 1)")
+    parser.add_argument("--num-views", type=int, default=32, help="candidate views K (default: 32)")
+    parser.add_argument("--image-size", type=_image_size, default=(320, 240), help="depth camera resolution WxH (default: 320x240)")
+    parser.add_argument("--num-samples", type=int, default=200, help="detector samples per view (default: 200)")
+    parser.add_argument("--n-top", type=int, default=10, help="n of the reward's top-n accuracy (default: 10)")
+    parser.add_argument("--noise", default="none", choices=["none", "gaussian"], help="depth noise (default: none)")
+    parser.add_argument("--sampler", default="curvature", choices=["curvature", "normal"], help="hand axis of the candidate search (default: curvature)")
+    parser.add_argument("--target", default="ground_truth", choices=["ground_truth", "first_view"], help="how the target grasp is chosen (default: ground_truth)")
+    parser.add_argument("--classifier", default=None, help="classifier weights (default: the shipped asset)")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def run(args: argparse.Namespace) -> int:
+    from vpenv.experiments.evaluate import evaluate_policies, format_table, save_results
+
+    policies = [p.strip() for p in args.policies.split(",") if p.strip()]
+    env_kwargs = {
+        "object_set": args.object_set,
+        "split": args.split,
+        "num_views": args.num_views,
+        "image_size": tuple(args.image_size),
+        "num_samples": args.num_samples,
+        "n_top": args.n_top,
+        "noise": args.noise,
+        "sampler": args.sampler,
+        "target": args.target,
+        "classifier": args.classifier,
+    }
+    try:
+        results = evaluate_policies(env_kwargs, policies, args.episodes, seed=args.seed, workers=args.workers, progress=not args.no_progress)
+    except (ValueError, ImportError) as exc:
+        print(f"vpenv evaluate: error: {exc}", file=sys.stderr)
+        return 2
+    paths = save_results(results, args.out)
+    print(format_table(results))
+    print(f"\n{args.episodes} episodes x {len(policies)} policies in {results['wall_s']:.1f} s; wrote {paths['results']}, {paths['histograms'].name}, {paths['topn'].name}")
+    return 0

@@ -1,0 +1,250 @@
+"""Evaluate viewpoint policies on the same seeded episodes of ``ViewpointGrasp-v0``.
+
+Episode ``i`` is ``env.reset(seed=seed + i)`` for every policy, so every policy sees the same
+object, pose and target; a policy's own randomness is seeded with ``seed + i`` too. Episodes
+run in parallel over processes (spawn) with one env per worker shared by all policies; the
+records are put back in episode order, so the results are identical for any ``workers``.
+
+Each episode takes one step (the env's ``max_views`` views are not used here: the paper's
+protocol is a single second view). The statistics are defined in :mod:`vpenv.experiments.stats`.
+"""
+
+from __future__ import annotations
+
+import json
+import multiprocessing as mp
+import os
+import time
+from collections.abc import Iterable, Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from vpenv import __version__
+from vpenv.experiments.stats import DEFAULT_TOPN, summarise_episodes, topn_curve
+
+# -- one worker's state ---------------------------------------------------------------------
+# A spawned pool worker builds its env and policies once (in the initializer) and keeps them
+# here for the episodes it is given; the main process never touches this.
+_WORKER: dict[str, Any] = {}
+
+
+def _normalise_policies(policies: Sequence[str] | Mapping[str, str]) -> dict[str, str]:
+    if isinstance(policies, Mapping):
+        named = {str(k): str(v) for k, v in policies.items()}
+    else:
+        named = {}
+        for spec in policies:
+            name = str(spec).strip()
+            if name.startswith("learned:"):
+                name = "learned:" + Path(name.split(":", 1)[1]).stem
+            if name in named:
+                raise ValueError(f"policy {spec!r} given twice")
+            named[name] = str(spec).strip()
+    if not named:
+        raise ValueError("no policies to evaluate")
+    from policies import parse_policy_spec
+
+    for spec in named.values():
+        parse_policy_spec(spec)  # fail fast on a bad name
+    return named
+
+
+class EpisodeRunner:
+    """One env and the policies, running one seeded episode per policy at a time."""
+
+    def __init__(self, env_kwargs: Mapping[str, Any], policies: Mapping[str, str]) -> None:
+        from policies import make_policy
+        from vpenv.envs.viewpoint_env import ViewpointGraspEnv
+
+        self.env = ViewpointGraspEnv(**dict(env_kwargs))
+        self.policies = {name: make_policy(spec, self.env) for name, spec in policies.items()}
+
+    def run(self, episode_seed: int) -> dict[str, dict]:
+        """Records ``{policy: record}`` for the episode reset with ``episode_seed``."""
+        out: dict[str, dict] = {}
+        for name, policy in self.policies.items():
+            obs, _ = self.env.reset(seed=int(episode_seed))
+            policy.reset(seed=int(episode_seed))
+            start = time.perf_counter()
+            action = policy.act(obs)
+            act_ms = (time.perf_counter() - start) * 1e3
+            _, reward, _, _, info = self.env.step(action)
+            out[name] = {
+                "seed": int(episode_seed),
+                "object": self.env.unwrapped.current_object_name,
+                "reward": float(reward),
+                "detections": int(info["detections"]),
+                "positives": int(info["positives"]),
+                "true_positives": int(info["true_positives"]),
+                "accuracy": float(info["accuracy"]),
+                "view_theta": float(info["view_theta"]),
+                "view_phi": float(info["view_phi"]),
+                "empty_view": bool(info["empty_view"]),
+                "ranked_scores": [float(s) for s in info["ranked_scores"]],
+                "ranked_labels": [bool(b) for b in info["ranked_labels"]],
+                "act_ms": act_ms,
+                "step_ms": float(info["timings"].get("total", 0.0)),
+            }
+        return out
+
+    def close(self) -> None:
+        self.env.close()
+
+
+def _init_worker(env_kwargs: Mapping[str, Any], policies: Mapping[str, str]) -> None:
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    import torch
+
+    torch.set_num_threads(1)
+    _WORKER["runner"] = EpisodeRunner(env_kwargs, policies)
+
+
+def _run_in_worker(episode_seed: int) -> dict[str, dict]:
+    return _WORKER["runner"].run(episode_seed)
+
+
+def _progress(iterable: Iterable, total: int, enabled: bool) -> Iterable:
+    if not enabled:
+        return iterable
+    from tqdm import tqdm
+
+    return tqdm(iterable, total=total, desc="episodes", unit="ep")
+
+
+def evaluate_policies(
+    env_kwargs: Mapping[str, Any],
+    policies: Sequence[str] | Mapping[str, str],
+    episodes: int,
+    seed: int = 0,
+    workers: int = 1,
+    progress: bool = True,
+    topn: Sequence[int] = DEFAULT_TOPN,
+) -> dict:
+    """Run every policy on episodes ``seed, seed + 1, ..., seed + episodes - 1``.
+
+    Args:
+        env_kwargs: keyword arguments of ``ViewpointGraspEnv``.
+        policies: policy specs (``["random", "oracle"]``) or ``{name: spec}``.
+        episodes: number of episodes per policy.
+        seed: seed of the first episode.
+        workers: processes (1 = run here).
+        progress: show a tqdm bar.
+        topn: the n of the reported top-n accuracies.
+
+    Returns:
+        ``{"config": ..., "policies": {name: summary}, "episodes": {name: [records]},
+        "topn_curves": {name: [acc at n=1..50]}, "wall_s": float}``.
+    """
+    if int(episodes) != episodes or episodes < 1:
+        raise ValueError(f"episodes must be a positive integer, got {episodes}")
+    if int(workers) != workers or workers < 1:
+        raise ValueError(f"workers must be a positive integer, got {workers}")
+    named = _normalise_policies(policies)
+    env_kwargs = dict(env_kwargs)
+    seeds = [int(seed) + i for i in range(int(episodes))]
+    start = time.perf_counter()
+    records: list[dict[str, dict]] = []
+    if workers == 1:
+        import torch
+
+        threads = torch.get_num_threads()
+        torch.set_num_threads(1)  # same arithmetic as the single-threaded workers
+        runner = EpisodeRunner(env_kwargs, named)
+        try:
+            for s in _progress(seeds, len(seeds), progress):
+                records.append(runner.run(s))
+        finally:
+            runner.close()
+            torch.set_num_threads(threads)
+    else:
+        ctx = mp.get_context("spawn")
+        with ctx.Pool(int(workers), initializer=_init_worker, initargs=(env_kwargs, named)) as pool:
+            for rec in _progress(pool.imap(_run_in_worker, seeds, chunksize=1), len(seeds), progress):
+                records.append(rec)
+    wall = time.perf_counter() - start
+    per_policy = {name: [r[name] for r in records] for name in named}
+    return {
+        "config": {
+            "env": env_kwargs,
+            "policies": named,
+            "episodes": int(episodes),
+            "seed": int(seed),
+            "workers": int(workers),
+            "topn": [int(n) for n in topn],
+            "vpenv_version": __version__,
+            "protocol": "episode i is env.reset(seed=seed+i) for every policy; one step per episode",
+            "topn_definition": "per-episode (true positives among the n top-scoring positives) / n, misses count, averaged over episodes",
+        },
+        "policies": {name: summarise_episodes(recs, topn) for name, recs in per_policy.items()},
+        "episodes": per_policy,
+        "topn_curves": {name: topn_curve(recs, 50).tolist() for name, recs in per_policy.items()},
+        "wall_s": wall,
+    }
+
+
+def format_table(results: Mapping) -> str:
+    """A Table-I-like text table of ``results["policies"]``."""
+    topn = [str(n) for n in results["config"]["topn"]]
+    header = ["policy", "episodes", "TP", "positives", "accuracy", "mean reward [95% CI]"] + [f"top-{n}" for n in topn]
+    rows = [header]
+    for name, s in results["policies"].items():
+        lo, hi = s["reward_ci95"]
+        rows.append(
+            [name, str(s["episodes"]), str(s["true_positives"]), str(s["positives"]), f"{s['accuracy']:.3f}",
+             f"{s['mean_reward']:.3f} [{lo:.3f}, {hi:.3f}]"] + [f"{s['topn_accuracy'][n]:.3f}" for n in topn]
+        )
+    widths = [max(len(r[i]) for r in rows) for i in range(len(header))]
+    lines = ["  ".join(c.ljust(w) if i == 0 else c.rjust(w) for i, (c, w) in enumerate(zip(r, widths))) for r in rows]
+    lines.insert(1, "-" * len(lines[0]))
+    return "\n".join(lines)
+
+
+def save_results(results: Mapping, out_dir: str | os.PathLike) -> dict[str, Path]:
+    """Write ``results.json``, ``score_histograms.png`` and ``topn_accuracy.png`` into ``out_dir``."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    paths = {"results": out / "results.json", "histograms": out / "score_histograms.png", "topn": out / "topn_accuracy.png"}
+    with open(paths["results"], "w") as fh:
+        json.dump(results, fh, indent=1, allow_nan=False)
+    plot_score_histograms(results, paths["histograms"])
+    plot_topn_curves(results, paths["topn"])
+    return paths
+
+
+def plot_score_histograms(results: Mapping, path: str | os.PathLike) -> None:
+    """Histogram of the scores of all positives, one colour per policy (paper Figs. 5a/6a)."""
+    from matplotlib.figure import Figure  # no pyplot: works headless, no global figure state
+
+    fig = Figure(figsize=(6, 4), dpi=120)
+    ax = fig.add_subplot()
+    all_scores = [np.concatenate([np.asarray(r["ranked_scores"], float) for r in recs] or [np.zeros(0)])
+                  for recs in results["episodes"].values()]
+    top = max((float(s.max()) for s in all_scores if s.size), default=1.0)
+    bins = np.linspace(0.0, max(top, 1e-6), 31)
+    for name, scores in zip(results["episodes"], all_scores):
+        ax.hist(scores, bins=bins, histtype="step", linewidth=1.5, label=f"{name} ({scores.size})")
+    ax.set_xlabel("classifier score of positives")
+    ax.set_ylabel("count (all episodes)")
+    ax.set_title("Scores of detected positives near the target")
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path)
+
+
+def plot_topn_curves(results: Mapping, path: str | os.PathLike) -> None:
+    """Top-n accuracy against n per policy (paper Figs. 5b/6b)."""
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(6, 4), dpi=120)
+    ax = fig.add_subplot()
+    for name, curve in results["topn_curves"].items():
+        ax.plot(np.arange(1, len(curve) + 1), curve, label=name)
+    ax.set_xlabel("n")
+    ax.set_ylabel("top-n accuracy (misses count)")
+    ax.set_ylim(0.0, 1.0)
+    ax.set_title("Accuracy of the n highest-scoring detections")
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path)
