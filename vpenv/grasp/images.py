@@ -158,50 +158,64 @@ def _chunk_images(
     result = np.zeros((n, params.channels, size, size), dtype=np.uint8)
     if counts.sum() == 0:
         return result
-    point_index = np.concatenate([np.asarray(nb, dtype=np.int64) for nb in neighbours])
-    grasp_index = np.repeat(np.arange(n), counts)
-
-    # Hand-frame coordinates of every (grasp, neighbour) pair: R^T (p - t).
-    local = np.einsum("kji,kj->ki", rot[grasp_index], points[point_index] - pos[grasp_index])
+    # The chunk's grasps are transformed against the union of their neighbourhoods at once
+    # (dense batched matmul); candidates come grouped by sample, so the union stays small.
+    union = np.unique(np.concatenate([np.asarray(nb, dtype=np.int64) for nb in neighbours]))
+    sub_points = points[union]
+    local = np.matmul(sub_points[None] - pos[:, None, :], rot)  # R^T (p - t), float64
     unit = _to_unit(local, params)
-    inside = np.all((unit > 0.0) & (unit < 1.0), axis=1)
-    unit, grasp_index, point_index = unit[inside], grasp_index[inside], point_index[inside]
+    inside = np.all((unit > 0.0) & (unit < 1.0), axis=2)
+    grasp_index, sub_index = np.nonzero(inside)
+    unit = unit[grasp_index, sub_index]
+    point_index = union[sub_index]
     local_normals = np.abs(np.einsum("kji,kj->ki", rot[grasp_index], normals[point_index]))
 
     projections = 1 if params.channels == 3 else 3
-    channel = 0
+    flat_result = result.reshape(n, params.channels, size * size)
     for proj in range(projections):
         rows, cols, depth = _project(unit, proj, size)
-        flat = (grasp_index * size + rows) * size + cols
-        cell_count = np.bincount(flat, minlength=n * size * size).astype(np.float64)
-        occupied = cell_count > 0
-        safe = np.where(occupied, cell_count, 1.0)
-        normal_img = np.stack(
-            [np.bincount(flat, weights=local_normals[:, k], minlength=n * size * size) / safe for k in range(3)],
-            axis=1,
-        ).reshape(n, size, size, 3).transpose(0, 3, 1, 2)
-        result[:, channel : channel + 3] = _finish(normal_img)
-        channel += 3
+        key = (grasp_index * size + rows) * size + cols
+        cells, inverse, counts_per_cell = np.unique(key, return_inverse=True, return_counts=True)
+        owner = cells // (size * size)
+        pixel = cells % (size * size)
+        normal_means = np.stack(
+            [np.bincount(inverse, weights=local_normals[:, k], minlength=len(cells)) for k in range(3)], axis=1
+        ) / counts_per_cell[:, None]
+        base = proj * (5 if params.channels == 15 else 4)
+        _scatter(flat_result, owner, pixel, normal_means, base, n)
         if params.channels == 3:
             break
-        mean_depth = np.bincount(flat, weights=depth, minlength=n * size * size) / safe
-        depth_img = np.where(occupied, 1.0 - mean_depth, 0.0).reshape(n, 1, size, size)
-        result[:, channel : channel + 1] = _finish(depth_img)
-        channel += 1
-        if params.channels == 15:
-            channel += 1  # occlusion channel filled below
+        mean_depth = np.bincount(inverse, weights=depth, minlength=len(cells)) / counts_per_cell
+        _scatter(flat_result, owner, pixel, (1.0 - mean_depth)[:, None], base + 3, n)
     if occlusion is not None:
         _occlusion_channels(result, rot, pos, params, occlusion)
+    _dilate_in_place(result)
     return result
 
 
+def _scatter(
+    flat_result: NDArray[np.uint8], owner: NDArray, pixel: NDArray, values: NDArray, channel: int, n: int
+) -> None:
+    """Write per-cell values ``(K, m)`` into channels ``channel..channel+m``, scaled per grasp.
+
+    Each grasp's channel group is divided by its maximum and mapped to 0..255 (GPD's min-max
+    normalisation, with the minimum taken as 0: every grasp image has empty pixels, value 0).
+    """
+    if len(owner) == 0:
+        return
+    peak = np.zeros(n)
+    np.maximum.at(peak, owner, values.max(axis=1))
+    scale = np.where(peak > 0, 255.0 / np.where(peak > 0, peak, 1.0), 0.0)[owner]
+    scaled = np.rint(values * scale[:, None]).astype(np.uint8)
+    for k in range(values.shape[1]):
+        flat_result[owner, channel + k, pixel] = scaled[:, k]
+
+
 def _to_unit(local: NDArray, params: ImageParams) -> NDArray:
-    """Hand-frame points -> unit-cube coordinates (GPD's transformPointsToUnitImage)."""
-    unit = np.empty_like(local)
-    unit[:, 0] = local[:, 0] / params.depth
-    unit[:, 1] = (local[:, 1] + params.outer_diameter / 2.0) / params.outer_diameter
-    unit[:, 2] = (local[:, 2] + params.height) / (2.0 * params.height)
-    return unit
+    """Hand-frame points ``(..., 3)`` -> unit-cube coordinates (GPD's transformPointsToUnitImage)."""
+    scale = np.array([1.0 / params.depth, 1.0 / params.outer_diameter, 0.5 / params.height], dtype=local.dtype)
+    shift = np.array([0.0, 0.5, 0.5], dtype=local.dtype)
+    return local * scale + shift
 
 
 def _project(unit: NDArray, proj: int, size: int) -> tuple[NDArray, NDArray, NDArray]:
@@ -217,27 +231,14 @@ def _project(unit: NDArray, proj: int, size: int) -> tuple[NDArray, NDArray, NDA
     return size - 1 - vertical, horizontal, unit[:, order[2]]
 
 
-def _dilate(images: NDArray[np.float32]) -> NDArray[np.float32]:
-    """3x3 grey dilation (maximum) of the last two axes, zero outside the image."""
-    out = images.copy()
-    np.maximum(out[..., :-1], images[..., 1:], out=out[..., :-1])
-    np.maximum(out[..., 1:], images[..., :-1], out=out[..., 1:])
-    rows = out.copy()
-    np.maximum(out[..., :-1, :], rows[..., 1:, :], out=out[..., :-1, :])
-    np.maximum(out[..., 1:, :], rows[..., :-1, :], out=out[..., 1:, :])
-    return out
-
-
-def _finish(images: NDArray) -> NDArray[np.uint8]:
-    """Dilate each image (3x3 max), min-max normalise each image's channel group, to uint8."""
-    dilated = _dilate(np.asarray(images, dtype=np.float32))
-    lo = dilated.min(axis=(1, 2, 3), keepdims=True)
-    hi = dilated.max(axis=(1, 2, 3), keepdims=True)
-    span = hi - lo
-    scale = np.where(span > 0, 255.0 / np.where(span > 0, span, 1.0), 0.0).astype(np.float32)
-    dilated -= lo
-    dilated *= scale
-    return np.rint(dilated, out=dilated).astype(np.uint8)
+def _dilate_in_place(images: NDArray[np.uint8]) -> None:
+    """3x3 grey dilation (maximum) over the last two axes, zero outside the image."""
+    original = images.copy()
+    np.maximum(images[..., :-1], original[..., 1:], out=images[..., :-1])
+    np.maximum(images[..., 1:], original[..., :-1], out=images[..., 1:])
+    np.copyto(original, images)
+    np.maximum(images[..., :-1, :], original[..., 1:, :], out=images[..., :-1, :])
+    np.maximum(images[..., 1:, :], original[..., :-1, :], out=images[..., 1:, :])
 
 
 class _RangeBuffer:
@@ -276,22 +277,36 @@ class _RangeBuffer:
         self.shape = tuple(cells.max(axis=0) + 2)
         buffer = np.full(self.shape[0] * self.shape[1], np.inf)
         np.minimum.at(buffer, cells[:, 0] * self.shape[1] + cells[:, 1], ranges)
-        self.buffer = buffer
+        self.buffer = buffer.astype(np.float32)
 
-    def occluded(self, world: NDArray) -> NDArray[np.bool_]:
-        """Whether each world point lies behind an observed point (within shadow_length)."""
-        if self.empty:
-            return np.zeros(len(world), dtype=bool)
-        cam = (world - self.camera) @ self.basis.T
-        in_front = cam[:, 2] > 1e-6
-        depth = np.where(in_front, cam[:, 2], 1.0)
-        cells = np.floor((cam[:, :2] / depth[:, None] - self.origin) / self.pitch).astype(np.int64)
-        ok = in_front & np.all((cells >= 0) & (cells < np.asarray(self.shape)), axis=1)
-        nearest = np.full(len(world), np.inf)
-        nearest[ok] = self.buffer[cells[ok, 0] * self.shape[1] + cells[ok, 1]]
-        ranges = np.linalg.norm(cam, axis=1)
+    def occluded_local(self, rot: NDArray, pos: NDArray, local: NDArray) -> NDArray[np.bool_]:
+        """Occlusion ``(G, K)`` of hand-frame points ``local (K, 3)`` of grasps ``(rot, pos)``.
+
+        A point is occluded when it lies behind an observed point on its ray (by more than a
+        3 mm margin, so the surface itself is free) and at most ``shadow_length`` behind it.
+        """
+        n, k = len(rot), len(local)
+        if self.empty or n == 0:
+            return np.zeros((n, k), dtype=bool)
+        to_cam = np.einsum("ab,gbc->gac", self.basis, rot).astype(np.float32)  # hand -> virtual camera
+        offset = ((pos - self.camera) @ self.basis.T).astype(np.float32)
+        cam = np.matmul(local.astype(np.float32)[None], to_cam.transpose(0, 2, 1))
+        cam += offset[:, None, :]
+        x, y, z = cam[..., 0], cam[..., 1], cam[..., 2]
+        in_front = z > 1e-6
+        inv = np.where(in_front, 1.0 / np.where(in_front, z, 1.0), 0.0).astype(np.float32)
+        col = np.floor((x * inv - self.origin[0]) / self.pitch).astype(np.int64)
+        row = np.floor((y * inv - self.origin[1]) / self.pitch).astype(np.int64)
+        ok = in_front & (col >= 0) & (col < self.shape[0]) & (row >= 0) & (row < self.shape[1])
+        flat = np.where(ok, col * self.shape[1] + row, 0)
+        nearest = np.where(ok, self.buffer[flat], np.inf)
+        ranges = np.sqrt(x * x + y * y + z * z)
         margin = 0.003  # the observed surface itself is not occluded space
         return (ranges > nearest + margin) & (ranges <= nearest + self.shadow_length)
+
+    def occluded(self, world: NDArray) -> NDArray[np.bool_]:
+        """Whether each world point ``(N, 3)`` is occluded (see :meth:`occluded_local`)."""
+        return self.occluded_local(np.eye(3)[None], np.zeros((1, 3)), np.asarray(world, dtype=np.float64))[0]
 
 
 def _occlusion_channels(
@@ -313,9 +328,7 @@ def _occlusion_channels(
     local[:, 0] = grid[:, 0] * params.depth
     local[:, 1] = grid[:, 1] * params.outer_diameter - params.outer_diameter / 2.0
     local[:, 2] = grid[:, 2] * 2.0 * params.height - params.height
-    world = np.matmul(local[None].astype(np.float32), rot.transpose(0, 2, 1).astype(np.float32))
-    world += pos[:, None, :].astype(np.float32)
-    occ = occlusion.occluded(world.reshape(-1, 3)).reshape(n, cells, cells, cells)  # (g, x, y, z)
+    occ = occlusion.occluded_local(rot, pos, local).reshape(n, cells, cells, cells)  # (g, x, y, z)
     # Fraction occluded along each projection's depth axis, as (rows, cols) images.
     # Projection 1: rows = x, cols = y (depth z); 2: rows = z, cols = y (depth x);
     # 3: rows = z, cols = x (depth y). Rows are flipped so unit 0 is the bottom row (GPD).
@@ -324,8 +337,9 @@ def _occlusion_channels(
         occ.mean(axis=1).transpose(0, 2, 1),  # (g, z, y)
         occ.mean(axis=2).transpose(0, 2, 1),  # (g, z, x)
     )
+    rows = np.minimum((np.arange(size) * cells) // size, cells - 1)
     for proj, frac in enumerate(fractions):
         frac = frac[:, ::-1, :]
-        rows = np.minimum((np.arange(size) * cells) // size, cells - 1)
-        img = frac[:, rows][:, :, rows]
-        result[:, proj * 5 + 4 : proj * 5 + 5] = _finish(img[:, None])
+        peak = frac.max(axis=(1, 2), keepdims=True)
+        scaled = np.rint(frac * np.where(peak > 0, 255.0 / np.where(peak > 0, peak, 1.0), 0.0)).astype(np.uint8)
+        result[:, proj * 5 + 4] = scaled[:, rows][:, :, rows]

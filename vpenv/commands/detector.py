@@ -1,0 +1,279 @@
+"""``vpenv detector generate|train|eval``: classifier training data, training, held-out metrics."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import shlex
+import sys
+import time
+from pathlib import Path
+
+NAME = "detector"
+HELP = "grasp classifier: generate labelled grasp images, train LeNet per channel variant, evaluate on held-out objects"
+DESCRIPTION = (
+    "generate: render views of training and test objects, sample GPD candidates around a random surface "
+    "point, label them with the mesh ground truth, balance and store 15-channel grasp images (.npz). "
+    "train: train LeNet for each channel variant with a validation split of training objects and early "
+    "stopping; writes classifier_{C}ch.pt and the card classifier.json/.md. eval: metrics on the test "
+    "objects (never seen in training) for each variant."
+)
+
+
+def _channels(text: str) -> list[int]:
+    try:
+        values = [int(v) for v in text.split(",") if v.strip()]
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"channels must be a comma list of 15, 12, 3 (got {text!r})") from exc
+    if not values or any(v not in (15, 12, 3) for v in values):
+        raise argparse.ArgumentTypeError(f"channels must be a comma list of 15, 12, 3 (got {text!r})")
+    return values
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    sub = parser.add_subparsers(dest="detector_command", metavar="ACTION")
+    g = sub.add_parser("generate", help="render, sample, label and store grasp images", description=DESCRIPTION)
+    g.add_argument("--out", required=True, help="dataset file to write (.npz)")
+    g.add_argument("--objects", default="boxes,cylinders,pybullet", help="object sets (train split for training, test split for test)")
+    g.add_argument("--max-per-set", type=int, default=None, help="seeded subset of at most this many objects of each set and split")
+    g.add_argument("--views-per-object", type=int, default=8, help="views of each training object (default: 8)")
+    g.add_argument("--test-views-per-object", type=int, default=None, help="views of each test object (default: as training)")
+    g.add_argument("--image-size", default="320x240", help="depth image WxH (default: 320x240)")
+    g.add_argument("--noise", default="none", choices=["none", "gaussian"], help="depth noise model (default: none)")
+    g.add_argument("--num-samples", type=int, default=100, help="candidate samples per view in the ROI (default: 100)")
+    g.add_argument("--max-per-class", type=int, default=16, help="examples per class kept per view (default: 16)")
+    g.add_argument("--roi-radius", type=float, default=0.08, help="ball around a random surface point, m (default: 0.08)")
+    g.add_argument("--workers", type=int, default=1, help="worker processes (default: 1)")
+    g.add_argument("--seed", type=int, default=0)
+    g.add_argument("--no-progress", action="store_true")
+
+    t = sub.add_parser("train", help="train LeNet per channel variant", description=DESCRIPTION)
+    t.add_argument("--data", required=True, help="dataset written by `vpenv detector generate`")
+    t.add_argument("--channels", type=_channels, default=[15, 12, 3], help="variants to train (default: 15,12,3)")
+    t.add_argument("--out", default="vpenv/assets", help="folder for classifier_{C}ch.pt and the card (default: vpenv/assets)")
+    t.add_argument("--epochs", type=int, default=10)
+    t.add_argument("--batch-size", type=int, default=64)
+    t.add_argument("--lr", type=float, default=1e-3)
+    t.add_argument("--patience", type=int, default=3, help="early stopping patience in epochs (default: 3)")
+    t.add_argument("--val-fraction", type=float, default=0.15, help="fraction of training objects held out for validation")
+    t.add_argument("--max-train", type=int, default=None, help="use at most this many training examples")
+    t.add_argument("--threads", type=int, default=1, help="torch threads (default: 1)")
+    t.add_argument("--weights-dtype", default="int8", choices=["int8", "float16", "float32"], help="storage of the weights (default: int8)")
+    t.add_argument("--default-channels", type=int, default=None, choices=[15, 12, 3], help="variant the default detector loads (card field)")
+    t.add_argument("--seed", type=int, default=0)
+    t.add_argument("--no-progress", action="store_true")
+
+    e = sub.add_parser("eval", help="held-out metrics per channel variant", description=DESCRIPTION)
+    e.add_argument("--data", required=True, help="dataset written by `vpenv detector generate` (its test objects are used)")
+    e.add_argument("--weights", default="vpenv/assets", help="folder holding classifier_{C}ch.pt (default: vpenv/assets)")
+    e.add_argument("--channels", type=_channels, default=[15, 12, 3])
+    e.add_argument("--json", default=None, help="write the metrics to this JSON file")
+    e.add_argument("--threads", type=int, default=1)
+
+
+def run(args: argparse.Namespace) -> int:
+    action = getattr(args, "detector_command", None)
+    if action == "generate":
+        return _generate(args)
+    if action == "train":
+        return _train(args)
+    if action == "eval":
+        return _eval(args)
+    print("usage: vpenv detector {generate,train,eval} ...", file=sys.stderr)
+    return 2
+
+
+def _command_line() -> str:
+    return "vpenv " + " ".join(shlex.quote(a) for a in sys.argv[1:])
+
+
+def _generate(args: argparse.Namespace) -> int:
+    from vpenv.grasp.dataset import GenerationConfig, dataset_info, generate_dataset, save_dataset
+
+    try:
+        width, height = (int(v) for v in args.image_size.lower().split("x"))
+    except ValueError:
+        print(f"error: --image-size must be WxH, got {args.image_size!r}", file=sys.stderr)
+        return 2
+    config = GenerationConfig(
+        objects=args.objects,
+        max_per_set=args.max_per_set,
+        views_per_object=args.views_per_object,
+        test_views_per_object=args.test_views_per_object,
+        width=width,
+        height=height,
+        noise=args.noise,
+        roi_radius=args.roi_radius,
+        num_samples=args.num_samples,
+        max_per_class=args.max_per_class,
+        seed=args.seed,
+    )
+    t0 = time.perf_counter()
+    data = generate_dataset(config, workers=args.workers, progress=not args.no_progress)
+    seconds = time.perf_counter() - t0
+    info = dataset_info(data)
+    info["command"] = _command_line()
+    info["seconds"] = seconds
+    import numpy as np
+
+    data["config"] = np.asarray(json.dumps(info))
+    path = save_dataset(args.out, data)
+    print(json.dumps(info["summary"], indent=2))
+    print(f"wrote {path} ({path.stat().st_size / 1e6:.1f} MB, {len(data['labels'])} examples) in {seconds:.0f} s")
+    return 0
+
+
+def _train(args: argparse.Namespace) -> int:
+    from vpenv.grasp.dataset import dataset_info, load_dataset
+    from vpenv.grasp.training import TrainConfig, evaluate_classifier, split_objects, train_classifier
+    from vpenv.grasp.classifier import GraspClassifier
+
+    data = load_dataset(args.data)
+    config = TrainConfig(
+        epochs=args.epochs,
+        batch_size=args.batch_size,
+        lr=args.lr,
+        val_fraction=args.val_fraction,
+        patience=args.patience,
+        seed=args.seed,
+        threads=args.threads,
+        max_train=args.max_train,
+    )
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    _, _, test_idx = split_objects(data, config.val_fraction, config.seed)
+    variants = {}
+    for channels in args.channels:
+        classifier, info = train_classifier(data, channels, config, progress=not args.no_progress)
+        classifier.meta["command"] = _command_line()
+        path = classifier.save(out / f"classifier_{channels}ch.pt", dtype=args.weights_dtype)
+        stored = GraspClassifier.load(path, channels=channels)  # metrics of the weights as shipped
+        stored.net.eval()
+        info["test"] = evaluate_classifier(stored, data["images"], data["labels"], test_idx) if len(test_idx) else None
+        info["weights_file"] = path.name
+        info["weights_bytes"] = path.stat().st_size
+        variants[str(channels)] = info
+        test = info["test"] or {}
+        print(
+            f"[{channels}ch] best epoch {info['best_epoch']}, {info['train_seconds']:.0f} s; "
+            f"test acc {test.get('accuracy', math.nan):.4f} auc {test.get('roc_auc', math.nan):.4f}; "
+            f"{path} {info['weights_bytes'] / 1e6:.2f} MB"
+        )
+    card_path = out / "classifier.json"
+    card = json.loads(card_path.read_text()) if card_path.is_file() else {}
+    card.setdefault("variants", {}).update(variants)
+    card["command"] = _command_line()
+    card["seed"] = args.seed
+    card["dataset"] = {"file": str(args.data), **dataset_info(data)}
+    if args.default_channels is not None:
+        card["default_channels"] = args.default_channels
+    card.setdefault("default_channels", max(int(c) for c in card["variants"]))
+    card_path.write_text(json.dumps(clean_json(card), indent=2) + "\n")
+    (out / "classifier.md").write_text(render_card(card))
+    print(f"wrote {card_path} and {out / 'classifier.md'}")
+    return 0
+
+
+def clean_json(value):
+    """``value`` with NaN/inf floats replaced by ``None`` (strict JSON)."""
+    if isinstance(value, dict):
+        return {str(k): clean_json(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [clean_json(v) for v in value]
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value
+
+
+def _fmt(value, digits: int = 4) -> str:
+    if value is None or (isinstance(value, float) and math.isnan(value)):
+        return "n/a"
+    return f"{value:.{digits}f}" if isinstance(value, float) else str(value)
+
+
+def render_card(card: dict) -> str:
+    """The Markdown card for the shipped classifiers (from the JSON card)."""
+    summary = card.get("dataset", {}).get("summary", {})
+    gen = card.get("dataset", {}).get("generation", {})
+    lines = [
+        "# Grasp classifier weights (LeNet, GPD grasp images)",
+        "",
+        "Files: " + ", ".join(f"`{v['weights_file']}`" for v in card["variants"].values()) + ".",
+        f"Default detector variant: **{card.get('default_channels')} channels** (`load_default_classifier()`).",
+        "Format: `torch.save` of a plain dict, loaded with `torch.load(weights_only=True)`; weight matrices "
+        "stored as int8 with one float scale per output unit (see `vpenv/grasp/classifier.py`). "
+        "All metrics below are measured with the stored weights.",
+        "",
+        "## How they were made",
+        "",
+        f"- Data: `{card.get('dataset', {}).get('command', 'vpenv detector generate ...')}`",
+        f"- Training: `{card.get('command')}` (seed {card.get('seed')})",
+        f"- Objects: `{gen.get('objects')}` (train split for training, test split held out), "
+        f"at most {gen.get('max_per_set')} per set; {gen.get('views_per_object')} views per training object, "
+        f"{gen.get('test_views_per_object') or gen.get('views_per_object')} per test object, "
+        f"{gen.get('width')}x{gen.get('height')} depth, noise `{gen.get('noise')}`, "
+        f"{gen.get('num_samples')} samples in a {gen.get('roi_radius')} m ball per view, "
+        f"labels from the mesh ground truth.",
+    ]
+    for split in ("train", "test"):
+        s = summary.get(split, {})
+        lines.append(
+            f"- {split}: {s.get('objects_with_examples')} objects with examples (of {s.get('objects_requested')}), "
+            f"{s.get('views_with_examples')} views, {s.get('positives')} positives / {s.get('negatives')} negatives"
+        )
+    lines += [
+        "",
+        "## Held-out test metrics (objects never seen in training, balanced classes, score > 0)",
+        "",
+        "| channels | accuracy | precision | recall | ROC AUC | test n | train n | val objects | best epoch | train s | file MB |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for key in sorted(card["variants"], key=int, reverse=True):
+        v = card["variants"][key]
+        t = v.get("test") or {}
+        lines.append(
+            f"| {key} | {_fmt(t.get('accuracy'))} | {_fmt(t.get('precision'))} | {_fmt(t.get('recall'))} | "
+            f"{_fmt(t.get('roc_auc'))} | {t.get('n', 'n/a')} | {v['train_examples']} | {v['val_objects']} | "
+            f"{v['best_epoch']} | {v['train_seconds']:.0f} | {v['weights_bytes'] / 1e6:.2f} |"
+        )
+    lines.append("")
+    return "\n".join(lines)
+
+
+def _eval(args: argparse.Namespace) -> int:
+    import torch
+
+    from vpenv.grasp.classifier import GraspClassifier
+    from vpenv.grasp.dataset import SPLIT_CODES, load_dataset
+    from vpenv.grasp.training import evaluate_classifier
+
+    torch.set_num_threads(args.threads)
+    data = load_dataset(args.data)
+    import numpy as np
+
+    test_idx = np.nonzero(data["split"] == SPLIT_CODES["test"])[0]
+    if len(test_idx) == 0:
+        print(f"error: {args.data} holds no test-object examples", file=sys.stderr)
+        return 1
+    results = {}
+    print(f"{'channels':>8} {'accuracy':>9} {'precision':>9} {'recall':>7} {'roc_auc':>8} {'n':>6} {'tp':>5} {'fp':>5} {'tn':>5} {'fn':>5}")
+    for channels in args.channels:
+        path = Path(args.weights) / f"classifier_{channels}ch.pt"
+        classifier = GraspClassifier.load(path, channels=channels)
+        m = evaluate_classifier(classifier, data["images"], data["labels"], test_idx)
+        m["test_objects"] = int(len(np.unique(data["object_index"][test_idx])))
+        m["weights"] = str(path)
+        results[str(channels)] = m
+        print(
+            f"{channels:>8} {_fmt(m['accuracy']):>9} {_fmt(m['precision']):>9} {_fmt(m['recall']):>7} "
+            f"{_fmt(m['roc_auc']):>8} {m['n']:>6} {m['tp']:>5} {m['fp']:>5} {m['tn']:>5} {m['fn']:>5}"
+        )
+    if args.json:
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json).write_text(
+            json.dumps(clean_json({"data": str(args.data), "command": _command_line(), "variants": results}), indent=2)
+            + "\n"
+        )
+        print(f"wrote {args.json}")
+    return 0

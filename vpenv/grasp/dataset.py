@@ -1,0 +1,316 @@
+"""Training data for the grasp classifier: simulated views of objects, labelled by the mesh.
+
+For each object (one PyBullet scene per object) and each of its views:
+
+1. place the object on the table in a seeded stable pose;
+2. put the camera on a random point of the hemisphere around the object (elevation
+   ``[min_elevation, max_elevation]``, distance ``[min_distance, max_distance]``), looking at
+   the object's centre, and render a depth image (``width x height``, optional noise);
+3. pick a random observed object point as the region of interest (like the env's target
+   neighbourhood) and sample candidates in the ``roi_radius`` ball around it;
+4. label every candidate with :class:`~vpenv.grasp.ground_truth.MeshGroundTruth`;
+5. keep at most ``max_per_class`` positives and as many negatives per view (random), and
+   compute their 15-channel grasp images (the 12 and 3 channel variants are slices).
+
+Objects are processed in parallel (``multiprocessing`` with ``spawn``); each object's random
+stream is ``default_rng([seed, split_code, object_index])``, so the data do not depend on the
+number of workers. After generation each split is balanced by subsampling the larger class.
+The result is one ``.npz`` (``allow_pickle=False``) with :data:`ARRAY_KEYS`.
+"""
+
+from __future__ import annotations
+
+import json
+import multiprocessing as mp
+import os
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+SPLIT_CODES = {"train": 0, "test": 1}
+ARRAY_KEYS = (
+    "images",  # (N, 15, S, S) uint8
+    "labels",  # (N,) bool: mesh ground truth
+    "object_index",  # (N,) int32 into object_names
+    "view_index",  # (N,) int32 view number within its object
+    "split",  # (N,) int8: 0 train objects, 1 test objects
+    "widths",  # (N,) float32
+    "object_names",  # (M,) str
+    "object_categories",  # (M,) str
+    "object_splits",  # (M,) str
+    "config",  # () str: JSON of the GenerationConfig and the summary
+)
+
+
+@dataclass(frozen=True)
+class GenerationConfig:
+    """What ``vpenv detector generate`` renders (defaults: DESIGN.md sections 5, 6)."""
+
+    objects: str = "boxes,cylinders,pybullet"
+    max_per_set: int | None = None
+    views_per_object: int = 8
+    test_views_per_object: int | None = None
+    width: int = 320
+    height: int = 240
+    noise: str = "none"
+    min_distance: float = 0.25
+    max_distance: float = 0.5
+    min_elevation_deg: float = 15.0
+    max_elevation_deg: float = 80.0
+    roi_radius: float = 0.08
+    num_samples: int = 100
+    max_per_class: int = 16
+    image_size: int = 60
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if self.views_per_object < 1:
+            raise ValueError(f"views_per_object must be >= 1, got {self.views_per_object}")
+        if self.test_views_per_object is not None and self.test_views_per_object < 0:
+            raise ValueError("test_views_per_object must be >= 0")
+        if not 0.2 <= self.min_distance <= self.max_distance:
+            raise ValueError("need 0.2 <= min_distance <= max_distance (camera minimum range is 0.2 m)")
+        if not 0 <= self.min_elevation_deg <= self.max_elevation_deg < 90:
+            raise ValueError("need 0 <= min_elevation_deg <= max_elevation_deg < 90")
+        if self.max_per_class < 1 or self.num_samples < 1:
+            raise ValueError("max_per_class and num_samples must be >= 1")
+        if self.max_per_set is not None and self.max_per_set < 1:
+            raise ValueError("max_per_set must be >= 1 or None")
+
+    def views_for(self, split: str) -> int:
+        if split == "test" and self.test_views_per_object is not None:
+            return self.test_views_per_object
+        return self.views_per_object
+
+
+def select_objects(config: GenerationConfig, split: str) -> list:
+    """The objects of ``split`` for ``config.objects``; at most ``max_per_set`` of each set."""
+    from vpenv.objects import load_object_set
+
+    chosen = []
+    for part_index, part in enumerate(p.strip() for p in config.objects.split(",") if p.strip()):
+        models = load_object_set(part, split=split, seed=config.seed)
+        if config.max_per_set is not None and len(models) > config.max_per_set:
+            rng = np.random.default_rng([config.seed, SPLIT_CODES[split], 1000 + part_index])
+            keep = np.sort(rng.choice(len(models), size=config.max_per_set, replace=False))
+            models = [models[i] for i in keep]
+        chosen.extend(models)
+    return chosen
+
+
+def random_view(rng: np.random.Generator, target: NDArray, config: GenerationConfig) -> NDArray:
+    """A camera position on the hemisphere around ``target`` (uniform in azimuth and sin(elev))."""
+    azimuth = rng.uniform(0.0, 2.0 * np.pi)
+    lo, hi = np.sin(np.deg2rad([config.min_elevation_deg, config.max_elevation_deg]))
+    elevation = np.arcsin(rng.uniform(lo, hi))
+    distance = rng.uniform(config.min_distance, config.max_distance)
+    direction = np.array([np.cos(elevation) * np.cos(azimuth), np.cos(elevation) * np.sin(azimuth), np.sin(elevation)])
+    return np.asarray(target, dtype=np.float64) + distance * direction
+
+
+def generate_object(task: tuple[Any, int, str, GenerationConfig]) -> dict[str, NDArray]:
+    """Render and label all views of one object (runs in a worker process)."""
+    from vpenv.grasp.ground_truth import MeshGroundTruth
+    from vpenv.grasp.hand import HandGeometry
+    from vpenv.grasp.images import ImageParams, grasp_images
+    from vpenv.grasp.sampler import CandidateSampler, SamplerParams
+    from vpenv.pointcloud import PointCloud
+    from vpenv.sim import CameraIntrinsics, DepthCamera, Scene
+
+    model, object_index, split, config = task
+    rng = np.random.default_rng([config.seed, SPLIT_CODES[split], object_index])
+    hand = HandGeometry()
+    sampler = CandidateSampler(hand, SamplerParams(num_samples=config.num_samples))
+    params = ImageParams(size=config.image_size, channels=15)
+    intrinsics = CameraIntrinsics(width=config.width, height=config.height)
+    camera = DepthCamera(intrinsics, noise=config.noise)
+    out: dict[str, list] = {"images": [], "labels": [], "view_index": [], "widths": []}
+    with Scene(table=True) as scene:
+        placed = scene.add_object(model, rng, collision="none")
+        truth = MeshGroundTruth(placed.mesh_world, hand)
+        bounds = placed.mesh_world.bounds
+        target = bounds.mean(axis=0)
+        for view in range(config.views_for(split)):
+            position = random_view(rng, target, config)
+            depth = camera.render(scene, position, target, rng)
+            cloud = depth.to_point_cloud(min_height=0.002)
+            if len(cloud) < 10:
+                continue
+            centre = cloud.points[rng.integers(len(cloud))]
+            points, normals = sampler.preprocess(cloud, centre, config.roi_radius)
+            n_samples = min(config.num_samples, len(points))
+            if n_samples == 0:
+                continue
+            index = np.sort(rng.choice(len(points), size=n_samples, replace=False))
+            grasps = sampler.search(points, normals, points[index]).grasps
+            if len(grasps) == 0:
+                continue
+            labels = np.asarray(truth.label(grasps), dtype=bool)
+            pos, neg = np.nonzero(labels)[0], np.nonzero(~labels)[0]
+            take = np.concatenate(
+                [
+                    rng.choice(pos, size=min(len(pos), config.max_per_class), replace=False),
+                    rng.choice(neg, size=min(len(neg), config.max_per_class), replace=False),
+                ]
+            ).astype(np.int64)
+            if len(take) == 0:
+                continue
+            chosen = grasps.subset(np.sort(take))
+            view_cloud = PointCloud(points, normals, cloud.camera_position)
+            out["images"].append(grasp_images(view_cloud, chosen, params))
+            out["labels"].append(labels[np.sort(take)])
+            out["view_index"].append(np.full(len(chosen), view, dtype=np.int32))
+            out["widths"].append(chosen.widths.astype(np.float32))
+    size = config.image_size
+    return {
+        "images": np.concatenate(out["images"]) if out["images"] else np.zeros((0, 15, size, size), np.uint8),
+        "labels": np.concatenate(out["labels"]) if out["labels"] else np.zeros(0, bool),
+        "view_index": np.concatenate(out["view_index"]) if out["view_index"] else np.zeros(0, np.int32),
+        "widths": np.concatenate(out["widths"]) if out["widths"] else np.zeros(0, np.float32),
+        "object_index": np.int32(object_index),
+        "split": np.int8(SPLIT_CODES[split]),
+    }
+
+
+def _worker_init() -> None:
+    os.environ["OMP_NUM_THREADS"] = "1"
+    try:
+        import torch
+
+        torch.set_num_threads(1)
+    except ImportError:  # pragma: no cover - torch is a dependency
+        pass
+
+
+def balance(labels: NDArray[np.bool_], groups: NDArray, rng: np.random.Generator) -> NDArray[np.int64]:
+    """Indices that balance positives and negatives within each group value (subsampling)."""
+    keep = []
+    for group in np.unique(groups):
+        members = np.nonzero(groups == group)[0]
+        pos, neg = members[labels[members]], members[~labels[members]]
+        n = min(len(pos), len(neg))
+        keep.append(rng.choice(pos, size=n, replace=False))
+        keep.append(rng.choice(neg, size=n, replace=False))
+    return np.sort(np.concatenate(keep)) if keep else np.zeros(0, np.int64)
+
+
+def generate_dataset(
+    config: GenerationConfig,
+    workers: int = 1,
+    progress: bool = True,
+    splits: tuple[str, ...] = ("train", "test"),
+) -> dict[str, NDArray]:
+    """Generate all views of all objects of ``splits``; returns the arrays of :data:`ARRAY_KEYS`."""
+    from tqdm.auto import tqdm
+
+    tasks, names, categories, object_splits = [], [], [], []
+    for split in splits:
+        for model in select_objects(config, split):
+            if config.views_for(split) == 0:
+                continue
+            tasks.append((model, len(names), split, config))
+            names.append(model.name)
+            categories.append(model.category)
+            object_splits.append(split)
+    results: list[dict] = []
+    bar = tqdm(total=len(tasks), desc="views of objects", unit="obj", disable=not progress)
+    if workers <= 1:
+        for task in tasks:
+            results.append(generate_object(task))
+            bar.update(1)
+    else:
+        ctx = mp.get_context("spawn")
+        with ctx.Pool(workers, initializer=_worker_init) as pool:
+            for result in pool.imap_unordered(generate_object, tasks, chunksize=1):
+                results.append(result)
+                bar.update(1)
+    bar.close()
+    results.sort(key=lambda r: int(r["object_index"]))
+    size = config.image_size
+    images = [r["images"] for r in results]
+    data = {
+        "images": np.concatenate(images) if images else np.zeros((0, 15, size, size), np.uint8),
+        "labels": np.concatenate([r["labels"] for r in results]) if results else np.zeros(0, bool),
+        "view_index": np.concatenate([r["view_index"] for r in results]) if results else np.zeros(0, np.int32),
+        "widths": np.concatenate([r["widths"] for r in results]) if results else np.zeros(0, np.float32),
+        "object_index": np.concatenate([np.full(len(r["labels"]), r["object_index"], np.int32) for r in results])
+        if results
+        else np.zeros(0, np.int32),
+        "split": np.concatenate([np.full(len(r["labels"]), r["split"], np.int8) for r in results])
+        if results
+        else np.zeros(0, np.int8),
+    }
+    rng = np.random.default_rng([config.seed, 99])
+    raw = {s: _counts(data["labels"][data["split"] == c]) for s, c in SPLIT_CODES.items()}
+    keep = balance(data["labels"], data["split"], rng)
+    data = {k: v[keep] for k, v in data.items()}
+    data["object_names"] = np.asarray(names, dtype=str)
+    data["object_categories"] = np.asarray(categories, dtype=str)
+    data["object_splits"] = np.asarray(object_splits, dtype=str)
+    summary = summarise(data)
+    summary["before_balancing"] = raw
+    data["config"] = np.asarray(json.dumps({"generation": asdict(config), "summary": summary}))
+    return data
+
+
+def _counts(labels: NDArray[np.bool_]) -> dict[str, int]:
+    return {"positives": int(labels.sum()), "negatives": int((~labels).sum())}
+
+
+def summarise(data: dict[str, NDArray]) -> dict[str, Any]:
+    """Sizes per split: objects, objects with examples, views, examples per class."""
+    out: dict[str, Any] = {}
+    for split, code in SPLIT_CODES.items():
+        mask = data["split"] == code
+        objects = np.unique(data["object_index"][mask])
+        views = np.unique(np.stack([data["object_index"][mask], data["view_index"][mask]]), axis=1).shape[1] if mask.any() else 0
+        out[split] = {
+            "objects_requested": int(np.sum(np.asarray(data["object_splits"]) == split)),
+            "objects_with_examples": int(len(objects)),
+            "views_with_examples": int(views),
+            **_counts(data["labels"][mask]),
+        }
+    return out
+
+
+def save_dataset(path: str | os.PathLike, data: dict[str, NDArray]) -> Path:
+    """Write the arrays to a compressed ``.npz``."""
+    missing = [k for k in ARRAY_KEYS if k not in data]
+    if missing:
+        raise ValueError(f"dataset is missing arrays {missing}")
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    np.savez_compressed(path, **{k: data[k] for k in ARRAY_KEYS})
+    return path
+
+
+def load_dataset(path: str | os.PathLike) -> dict[str, NDArray]:
+    """Read a dataset written by :func:`save_dataset` (``allow_pickle=False``)."""
+    path = Path(path)
+    if not path.is_file():
+        raise ValueError(f"{path}: dataset file not found")
+    try:
+        with np.load(path, allow_pickle=False) as npz:
+            data = {k: npz[k] for k in npz.files}
+    except Exception as exc:
+        raise ValueError(f"{path}: cannot read dataset ({exc})") from exc
+    missing = [k for k in ARRAY_KEYS if k not in data]
+    if missing:
+        raise ValueError(f"{path}: not a vpenv detector dataset (missing {missing})")
+    images = data["images"]
+    if images.ndim != 4 or images.shape[1] != 15 or images.dtype != np.uint8:
+        raise ValueError(f"{path}: images must be (N, 15, S, S) uint8, got {images.shape} {images.dtype}")
+    n = len(images)
+    for key in ("labels", "object_index", "view_index", "split", "widths"):
+        if len(data[key]) != n:
+            raise ValueError(f"{path}: {key} has {len(data[key])} entries for {n} images")
+    data["labels"] = data["labels"].astype(bool)
+    return data
+
+
+def dataset_info(data: dict[str, NDArray]) -> dict[str, Any]:
+    """The JSON stored in ``config`` (generation settings and summary)."""
+    return json.loads(str(data["config"]))

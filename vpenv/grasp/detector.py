@@ -1,0 +1,210 @@
+"""Grasp detector = candidate sampler + grasp images + classifier (+ optional mesh labels).
+
+Stages, each timed in milliseconds in :attr:`Detection.timings`:
+
+``preprocess``  crop to the workspace ball, voxelise, normals (:meth:`CandidateSampler.preprocess`)
+``sampling``    draw the samples and run the hand search (:meth:`CandidateSampler.search`)
+``keep``        the caller's filter on the candidates (e.g. the env's target neighbourhood)
+``images``      grasp images of the kept candidates
+``classification``  classifier scores of the kept candidates
+``ground_truth``    mesh labels of the kept candidates (only when ``ground_truth`` is given)
+``total``       everything above
+
+Only the kept candidates get images, scores and labels: a ``keep`` filter that rejects a
+candidate before it is imaged saves the cost of everything after it, and what it rejects can
+never be reported, so the caller's statistics over kept candidates are unchanged.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from vpenv.grasp.classifier import GraspClassifier
+from vpenv.grasp.grasps import GraspSet
+from vpenv.grasp.images import ImageParams, grasp_images
+from vpenv.grasp.sampler import CandidateSampler
+from vpenv.pointcloud import PointCloud
+
+KeepFilter = Callable[[GraspSet], NDArray[np.bool_]]
+STAGES = ("preprocess", "sampling", "keep", "images", "classification", "ground_truth", "total")
+
+
+@dataclass
+class Detection:
+    """Result of one :meth:`GraspDetector.detect` call.
+
+    Attributes:
+        candidates: the kept candidates, in the sampler's order, with ``scores`` (when a
+            classifier is set) and ``labels`` (when ground truth is given).
+        num_points: points the hand search saw (after crop and voxelisation).
+        num_samples: sample points drawn.
+        num_found: candidates the hand search found (before ``keep``).
+        num_kept: candidates left after ``keep`` (= ``len(candidates)``).
+        threshold: score above which a candidate is a positive.
+        timings: milliseconds per stage (see module docstring).
+        images: the kept candidates' grasp images when ``return_images`` was set.
+    """
+
+    candidates: GraspSet
+    num_points: int = 0
+    num_samples: int = 0
+    num_found: int = 0
+    num_kept: int = 0
+    threshold: float = 0.0
+    timings: dict[str, float] = field(default_factory=lambda: {s: 0.0 for s in STAGES})
+    images: NDArray[np.uint8] | None = None
+
+    @property
+    def positives(self) -> NDArray[np.bool_]:
+        """Which kept candidates the classifier accepts (score > threshold)."""
+        if self.candidates.scores is None:
+            return np.zeros(len(self.candidates), dtype=bool)
+        return self.candidates.scores > self.threshold
+
+    @property
+    def num_positives(self) -> int:
+        return int(self.positives.sum())
+
+    @property
+    def num_true_positives(self) -> int:
+        """Positives that the ground truth confirms (0 without labels)."""
+        if self.candidates.labels is None:
+            return 0
+        return int((self.positives & self.candidates.labels).sum())
+
+    def ranked(self) -> GraspSet:
+        """Positives sorted by score, best first (stable for ties)."""
+        pos = np.nonzero(self.positives)[0]
+        order = pos[np.argsort(-self.candidates.scores[pos], kind="stable")] if len(pos) else pos
+        return self.candidates.subset(order)
+
+
+class GraspDetector:
+    """GPD-style detector.
+
+    Args:
+        sampler: the candidate sampler (hand geometry, sampling parameters).
+        classifier: scores candidates; ``None`` skips images and classification.
+        image_params: grasp image geometry; its ``channels`` must match the classifier's.
+        threshold: positives are candidates with score > threshold (GPD: 0).
+    """
+
+    def __init__(
+        self,
+        sampler: CandidateSampler,
+        classifier: GraspClassifier | None = None,
+        image_params: ImageParams | None = None,
+        threshold: float = 0.0,
+    ) -> None:
+        if not isinstance(sampler, CandidateSampler):
+            raise TypeError(f"sampler must be a CandidateSampler, got {type(sampler).__name__}")
+        if classifier is not None and not isinstance(classifier, GraspClassifier):
+            raise TypeError(f"classifier must be a GraspClassifier or None, got {type(classifier).__name__}")
+        if image_params is None:
+            image_params = ImageParams(channels=classifier.channels if classifier is not None else 15)
+        if classifier is not None and (
+            classifier.channels != image_params.channels or classifier.image_size != image_params.size
+        ):
+            raise ValueError(
+                f"classifier expects {classifier.channels}x{classifier.image_size}x{classifier.image_size} images, "
+                f"image_params give {image_params.channels}x{image_params.size}x{image_params.size}"
+            )
+        self.sampler = sampler
+        self.classifier = classifier
+        self.image_params = image_params
+        self.threshold = float(threshold)
+
+    @classmethod
+    def default(cls, channels: int | None = None, device: str = "cpu", **sampler_params) -> "GraspDetector":
+        """Detector with the default hand, sampler settings (overridable) and shipped weights."""
+        from vpenv.grasp.classifier import load_default_classifier
+        from vpenv.grasp.sampler import SamplerParams
+
+        classifier = load_default_classifier(channels, device=device)
+        return cls(CandidateSampler(params=SamplerParams(**sampler_params)), classifier)
+
+    def detect(
+        self,
+        cloud: PointCloud,
+        rng: np.random.Generator,
+        centre: NDArray | None = None,
+        radius: float | None = None,
+        keep: KeepFilter | None = None,
+        ground_truth=None,
+        return_images: bool = False,
+    ) -> Detection:
+        """Sample candidates on ``cloud``, filter, image, score and (optionally) label them.
+
+        Args:
+            cloud: the view's point cloud (world frame, camera position set).
+            rng: drives the sample draw.
+            centre, radius: workspace ball (both or neither).
+            keep: optional ``GraspSet -> bool mask`` applied to the candidates before any
+                image, score or label is computed.
+            ground_truth: optional object with ``label(GraspSet) -> bool array``
+                (:class:`vpenv.grasp.ground_truth.MeshGroundTruth`).
+            return_images: keep the grasp images in the result.
+
+        Returns an empty :class:`Detection` (never raises from deep inside numpy) for an empty
+        cloud, a cloud of NaNs, a single point, or a cloud without normals.
+        """
+        timings = {s: 0.0 for s in STAGES}
+        t_start = time.perf_counter()
+
+        t0 = time.perf_counter()
+        points, normals = self.sampler.preprocess(cloud, centre, radius)
+        timings["preprocess"] = _ms(t0)
+
+        t0 = time.perf_counter()
+        n_samples = min(self.sampler.params.num_samples, len(points))
+        if n_samples:
+            index = np.sort(rng.choice(len(points), size=n_samples, replace=False))
+            found = self.sampler.search(points, normals, points[index]).grasps
+        else:
+            found = GraspSet.empty()
+        timings["sampling"] = _ms(t0)
+
+        t0 = time.perf_counter()
+        kept = found
+        if keep is not None and len(found):
+            mask = np.asarray(keep(found), dtype=bool).reshape(-1)
+            if mask.shape != (len(found),):
+                raise ValueError(f"keep returned a mask of shape {mask.shape} for {len(found)} candidates")
+            kept = found.subset(mask)
+        timings["keep"] = _ms(t0)
+
+        images = None
+        if self.classifier is not None:
+            t0 = time.perf_counter()
+            view = PointCloud(points, normals, cloud.camera_position)
+            images = grasp_images(view, kept, self.image_params)
+            timings["images"] = _ms(t0)
+            t0 = time.perf_counter()
+            kept.scores = self.classifier.scores(images).astype(np.float64)
+            timings["classification"] = _ms(t0)
+
+        if ground_truth is not None:
+            t0 = time.perf_counter()
+            kept.labels = np.asarray(ground_truth.label(kept), dtype=bool).reshape(-1) if len(kept) else np.zeros(0, bool)
+            timings["ground_truth"] = _ms(t0)
+
+        timings["total"] = _ms(t_start)
+        return Detection(
+            candidates=kept,
+            num_points=len(points),
+            num_samples=n_samples,
+            num_found=len(found),
+            num_kept=len(kept),
+            threshold=self.threshold,
+            timings=timings,
+            images=images if return_images else None,
+        )
+
+
+def _ms(t0: float) -> float:
+    return (time.perf_counter() - t0) * 1000.0

@@ -1,0 +1,224 @@
+"""Train and evaluate the LeNet grasp classifier on a generated dataset.
+
+* Training uses only the examples of training objects; a validation set of whole *objects*
+  (``val_fraction`` of them, seeded) is held out from those for early stopping, so no view of a
+  validation object is ever trained on.
+* Classes are balanced by weighting the cross-entropy with inverse class frequencies.
+* Adam; the epoch with the best validation accuracy is kept; training stops after
+  ``patience`` epochs without improvement.
+* Test metrics come from the examples of the test objects (never seen in training), for each
+  channel variant, always computed with the weights as stored on disk.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import asdict, dataclass
+from typing import Any
+
+import numpy as np
+import torch
+from numpy.typing import NDArray
+from scipy.stats import rankdata
+
+from vpenv.grasp.classifier import GraspClassifier, LeNet
+from vpenv.grasp.dataset import SPLIT_CODES
+from vpenv.grasp.images import CHANNEL_INDEX
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Training hyper-parameters."""
+
+    epochs: int = 10
+    batch_size: int = 64
+    lr: float = 1e-3
+    weight_decay: float = 1e-5
+    val_fraction: float = 0.15
+    patience: int = 3
+    seed: int = 0
+    threads: int = 1
+    max_train: int | None = None
+
+    def __post_init__(self) -> None:
+        if self.epochs < 1 or self.batch_size < 1 or self.patience < 1 or self.threads < 1:
+            raise ValueError("epochs, batch_size, patience and threads must be >= 1")
+        if not 0.0 < self.val_fraction < 1.0:
+            raise ValueError(f"val_fraction must be in (0, 1), got {self.val_fraction}")
+        if not self.lr > 0:
+            raise ValueError(f"lr must be positive, got {self.lr}")
+
+
+def split_objects(data: dict[str, NDArray], val_fraction: float, seed: int) -> tuple[NDArray, NDArray, NDArray]:
+    """Example indices ``(train, val, test)``: val = a seeded fraction of training *objects*."""
+    split = data["split"]
+    objects = data["object_index"]
+    train_objects = np.unique(objects[split == SPLIT_CODES["train"]])
+    if len(train_objects) < 2:
+        raise ValueError(f"need examples from at least 2 training objects for a validation split, got {len(train_objects)}")
+    rng = np.random.default_rng([seed, 7])
+    n_val = min(len(train_objects) - 1, max(1, int(round(val_fraction * len(train_objects)))))
+    val_objects = rng.choice(train_objects, size=n_val, replace=False)
+    is_train_split = split == SPLIT_CODES["train"]
+    is_val = is_train_split & np.isin(objects, val_objects)
+    return (
+        np.nonzero(is_train_split & ~is_val)[0],
+        np.nonzero(is_val)[0],
+        np.nonzero(split == SPLIT_CODES["test"])[0],
+    )
+
+
+def binary_metrics(scores: NDArray, labels: NDArray[np.bool_], threshold: float = 0.0) -> dict[str, Any]:
+    """Accuracy, precision, recall, ROC AUC and confusion counts for ``score > threshold``."""
+    scores = np.asarray(scores, dtype=np.float64)
+    labels = np.asarray(labels, dtype=bool)
+    pred = scores > threshold
+    tp = int(np.sum(pred & labels))
+    fp = int(np.sum(pred & ~labels))
+    tn = int(np.sum(~pred & ~labels))
+    fn = int(np.sum(~pred & labels))
+    n = len(labels)
+    n_pos, n_neg = int(labels.sum()), int((~labels).sum())
+    if n_pos and n_neg:
+        ranks = rankdata(scores)
+        auc = float((ranks[labels].sum() - n_pos * (n_pos + 1) / 2.0) / (n_pos * n_neg))
+    else:
+        auc = math.nan
+    return {
+        "n": n,
+        "positives": n_pos,
+        "negatives": n_neg,
+        "accuracy": (tp + tn) / n if n else math.nan,
+        "balanced_accuracy": 0.5 * (tp / n_pos + tn / n_neg) if n_pos and n_neg else math.nan,
+        "precision": tp / (tp + fp) if tp + fp else math.nan,
+        "recall": tp / (tp + fn) if tp + fn else math.nan,
+        "roc_auc": auc,
+        "tp": tp,
+        "fp": fp,
+        "tn": tn,
+        "fn": fn,
+    }
+
+
+def _batches(index: NDArray[np.int64], batch_size: int):
+    for start in range(0, len(index), batch_size):
+        yield index[start : start + batch_size]
+
+
+def evaluate_classifier(
+    classifier: GraspClassifier, images15: NDArray[np.uint8], labels: NDArray[np.bool_], index: NDArray[np.int64]
+) -> dict[str, Any]:
+    """Metrics of ``classifier`` on ``images15[index]`` (sliced to its channel variant)."""
+    channels = list(CHANNEL_INDEX[classifier.channels])
+    scores = np.concatenate(
+        [classifier.scores(images15[b][:, channels]) for b in _batches(index, 512)] or [np.zeros(0, np.float32)]
+    )
+    return binary_metrics(scores, labels[index])
+
+
+def train_classifier(
+    data: dict[str, NDArray],
+    channels: int,
+    config: TrainConfig = TrainConfig(),
+    progress: bool = True,
+    log=print,
+) -> tuple[GraspClassifier, dict[str, Any]]:
+    """Train a LeNet on the ``channels`` variant of ``data``; returns it and its history."""
+    if channels not in CHANNEL_INDEX:
+        raise ValueError(f"channels must be one of {tuple(CHANNEL_INDEX)}, got {channels}")
+    from tqdm.auto import tqdm
+
+    torch.set_num_threads(config.threads)
+    torch.manual_seed(config.seed)
+    rng = np.random.default_rng([config.seed, channels])
+    images15, labels = data["images"], data["labels"]
+    size = images15.shape[-1]
+    train_idx, val_idx, test_idx = split_objects(data, config.val_fraction, config.seed)
+    if config.max_train is not None and len(train_idx) > config.max_train:
+        train_idx = np.sort(rng.choice(train_idx, size=config.max_train, replace=False))
+    if len(train_idx) == 0 or len(val_idx) == 0:
+        raise ValueError("no training or validation examples")
+    chan = list(CHANNEL_INDEX[channels])
+
+    # Normalisation from the training images of this variant (a subsample is plenty).
+    probe = train_idx if len(train_idx) <= 2000 else rng.choice(train_idx, size=2000, replace=False)
+    sample = images15[np.sort(probe)][:, chan].astype(np.float32) / 255.0
+    mean, std = float(sample.mean()), float(sample.std() or 1.0)
+
+    net = LeNet(channels, size)
+    classifier = GraspClassifier(net, mean, std, "cpu", batch_size=512)
+    n_pos = int(labels[train_idx].sum())
+    n_neg = len(train_idx) - n_pos
+    if n_pos == 0 or n_neg == 0:
+        raise ValueError(f"training data need both classes (positives {n_pos}, negatives {n_neg})")
+    weights = torch.tensor([len(train_idx) / (2.0 * n_neg), len(train_idx) / (2.0 * n_pos)], dtype=torch.float32)
+    loss_fn = torch.nn.CrossEntropyLoss(weight=weights)
+    optimiser = torch.optim.Adam(net.parameters(), lr=config.lr, weight_decay=config.weight_decay)
+
+    history: list[dict[str, Any]] = []
+    best_acc, best_state, best_epoch, stale = -1.0, None, -1, 0
+    t_start = time.perf_counter()
+    for epoch in range(config.epochs):
+        net.train()
+        order = rng.permutation(train_idx)
+        total, count = 0.0, 0
+        bar = tqdm(list(_batches(order, config.batch_size)), desc=f"{channels}ch epoch {epoch + 1}", disable=not progress, leave=False)
+        for batch in bar:
+            batch = np.sort(batch)
+            x = classifier.prepare(images15[batch][:, chan])
+            y = torch.as_tensor(labels[batch].astype(np.int64))
+            optimiser.zero_grad(set_to_none=True)
+            loss = loss_fn(net(x), y)
+            loss.backward()
+            optimiser.step()
+            total += float(loss) * len(batch)
+            count += len(batch)
+        net.eval()
+        val = evaluate_classifier(classifier, images15, labels, val_idx)
+        record = {
+            "epoch": epoch + 1,
+            "train_loss": total / max(count, 1),
+            "val_accuracy": val["accuracy"],
+            "val_balanced_accuracy": val["balanced_accuracy"],
+            "val_roc_auc": val["roc_auc"],
+            "seconds": time.perf_counter() - t_start,
+        }
+        history.append(record)
+        log(
+            f"[{channels}ch] epoch {epoch + 1}: loss {record['train_loss']:.4f}  val acc {val['accuracy']:.4f}  "
+            f"val auc {val['roc_auc']:.4f}  ({record['seconds']:.0f} s)"
+        )
+        score = val["balanced_accuracy"]
+        if score > best_acc:
+            best_acc, best_epoch, stale = score, epoch + 1, 0
+            best_state = {k: v.detach().clone() for k, v in net.state_dict().items()}
+        else:
+            stale += 1
+            if stale >= config.patience:
+                log(f"[{channels}ch] early stop: no validation gain for {config.patience} epochs")
+                break
+    net.load_state_dict(best_state)
+    net.eval()
+    info = {
+        "channels": channels,
+        "train_examples": int(len(train_idx)),
+        "train_positives": int(n_pos),
+        "train_negatives": int(n_neg),
+        "val_examples": int(len(val_idx)),
+        "val_objects": int(len(np.unique(data["object_index"][val_idx]))),
+        "train_objects": int(len(np.unique(data["object_index"][train_idx]))),
+        "test_examples": int(len(test_idx)),
+        "best_epoch": best_epoch,
+        "best_val_balanced_accuracy": best_acc,
+        "train_seconds": time.perf_counter() - t_start,
+        "config": asdict(config),
+        "history": history,
+    }
+    classifier.meta = {
+        "channels": channels,
+        "seed": config.seed,
+        "best_epoch": best_epoch,
+        "train_examples": int(len(train_idx)),
+    }
+    return classifier, info
