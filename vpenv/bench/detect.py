@@ -1,0 +1,253 @@
+"""``python -m vpenv.bench detect``: timings of the grasp detector's stages.
+
+Default mode: a fixed box (half extents 0.03 x 0.05 x 0.09 m, as ``shared/bench/box_view.pcd``)
+standing at the origin, one noise-free view at 320x240 from 0.3 m, 200 samples in the env's 8 cm
+ball around a target grasp. Reported (median ms over ``--repeats``): render, cloud (depth image ->
+points + normals), preprocess, sampling, ground truth, images, classification, the whole
+detection; samples, candidates found, candidates kept, valid (true) candidates, positives and
+candidates per second. Two scorings are measured:
+
+* ``full``: every candidate found in the ROI is imaged, classified and labelled;
+* ``near_target``: only candidates in the target grasp's neighbourhood (2 cm, 20 deg) are, as
+  the env does (``keep`` filter). Candidates outside it never count toward the env's reward, so
+  skipping their images, scores and labels changes no reported number.
+
+The issue's throughput ratio is ``(sampling + ground truth + images + classification) / render``
+(preprocess included in sampling) for both scorings.
+
+``--cloud FILE.pcd --camera X,Y,Z``: run the detector alone on an ASCII PCD (fields x y z) at
+100 and 500 samples on one thread, and print the figures beside GPD's reference timings for
+``box_view.pcd`` (``shared/bench/README.md``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import time
+from pathlib import Path
+
+import numpy as np
+
+NAME = "detect"
+HELP = "grasp detector stage timings (render, sampling, ground truth, images, classification) and GPD comparison"
+
+#: GPD C++ reference on box_view.pcd, one thread (shared/bench/README.md): seconds.
+GPD_REFERENCE = {
+    100: {"hand_search_s": 0.32, "full_detection_s": 3.8, "candidates": 370, "of": 800},
+    500: {"hand_search_s": 1.60, "full_detection_s": 19.3, "candidates": 1860, "of": 4000},
+}
+BOX_HALF_EXTENTS = (0.03, 0.05, 0.09)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--json", default=None, help="write the figures to this JSON file")
+    parser.add_argument("--repeats", type=int, default=5, help="runs per figure; medians are reported (default: 5)")
+    parser.add_argument("--samples", type=int, default=200, help="candidate samples (scene mode; default: 200)")
+    parser.add_argument("--image-size", default="320x240", help="render WxH (scene mode; default: 320x240)")
+    parser.add_argument("--distance", type=float, default=0.3, help="camera distance, m (default: 0.3)")
+    parser.add_argument("--roi-radius", type=float, default=0.08, help="workspace ball, m (default: 0.08)")
+    parser.add_argument("--channels", type=int, default=None, choices=[15, 12, 3], help="classifier variant (default: the shipped default)")
+    parser.add_argument("--threads", type=int, default=1, help="torch threads (default: 1)")
+    parser.add_argument("--device", default="cpu", help="classifier device: cpu, cuda or auto (default: cpu)")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--cloud", default=None, help="ASCII PCD to run the detector on alone (e.g. shared/bench/box_view.pcd)")
+    parser.add_argument("--camera", default=None, help="camera position X,Y,Z of the PCD view")
+    parser.add_argument("--cloud-samples", default="100,500", help="sample counts for --cloud (default: 100,500)")
+
+
+def read_pcd(path: str | Path) -> np.ndarray:
+    """Points ``(N, 3)`` of an ASCII PCD file with fields x y z (first three fields)."""
+    path = Path(path)
+    if not path.is_file():
+        raise ValueError(f"{path}: PCD file not found")
+    lines = path.read_text().splitlines()
+    header: dict[str, list[str]] = {}
+    start = None
+    for i, line in enumerate(lines):
+        parts = line.strip().split()
+        if not parts or parts[0].startswith("#"):
+            continue
+        header[parts[0].upper()] = parts[1:]
+        if parts[0].upper() == "DATA":
+            start = i + 1
+            break
+    if start is None or header.get("DATA", [""])[0].lower() != "ascii":
+        raise ValueError(f"{path}: only ASCII PCD files are supported")
+    fields = [f.lower() for f in header.get("FIELDS", [])]
+    if fields[:3] != ["x", "y", "z"]:
+        raise ValueError(f"{path}: expected fields x y z first, got {fields}")
+    data = np.loadtxt(lines[start:], dtype=np.float64, ndmin=2)
+    if data.shape[1] < 3:
+        raise ValueError(f"{path}: rows have {data.shape[1]} values, expected at least 3")
+    points = data[:, :3]
+    return points[np.all(np.isfinite(points), axis=1)]
+
+
+def _median(values: list[float]) -> float:
+    return float(statistics.median(values)) if values else float("nan")
+
+
+def _classifier(args: argparse.Namespace):
+    from vpenv.grasp.classifier import load_default_classifier
+
+    return load_default_classifier(args.channels, device=args.device)
+
+
+def _box_scene_figures(args: argparse.Namespace) -> dict:
+    import trimesh
+
+    from vpenv.geometry import neighbourhood_mask
+    from vpenv.grasp.detector import GraspDetector
+    from vpenv.grasp.ground_truth import MeshGroundTruth
+    from vpenv.grasp.hand import HandGeometry
+    from vpenv.grasp.sampler import CandidateSampler, SamplerParams
+    from vpenv.objects import ObjectModel
+    from vpenv.sim import CameraIntrinsics, DepthCamera, Scene
+
+    width, height = (int(v) for v in args.image_size.lower().split("x"))
+    hand = HandGeometry()
+    classifier = _classifier(args)
+    detector = GraspDetector(CandidateSampler(hand, SamplerParams(num_samples=args.samples)), classifier)
+    model = ObjectModel("bench_box", "box", trimesh.creation.box(extents=2 * np.asarray(BOX_HALF_EXTENTS)), source="bench")
+    camera = DepthCamera(CameraIntrinsics(width=width, height=height))
+    figures: dict = {"scene": {"box_half_extents": BOX_HALF_EXTENTS, "image": [width, height], "distance_m": args.distance}}
+    with Scene(table=True) as scene:
+        placed = scene.add_object(model, np.random.default_rng(args.seed), position_xy=(0.0, 0.0), yaw=0.0, xy_range=0.0, stable_pose="most_probable", collision="none")
+        centre = placed.mesh_world.bounds.mean(axis=0)
+        direction = np.array([0.35, 0.15, 0.30]) - np.array([0.0, 0.0, 0.09])
+        position = centre + args.distance * direction / np.linalg.norm(direction)
+        truth = MeshGroundTruth(placed.mesh_world, hand)
+        render_ms, cloud_ms = [], []
+        for _ in range(args.repeats + 1):
+            t0 = time.perf_counter()
+            depth = camera.render(scene, position, centre)
+            t1 = time.perf_counter()
+            cloud = depth.to_point_cloud(min_height=0.002)
+            t2 = time.perf_counter()
+            render_ms.append((t1 - t0) * 1e3)
+            cloud_ms.append((t2 - t1) * 1e3)
+        render_ms, cloud_ms = render_ms[1:], cloud_ms[1:]  # first call warms up
+        # Target grasp: a true grasp found on the view (seeded), as the env's target would be.
+        probe = detector.detect(cloud, np.random.default_rng(args.seed), centre=centre, radius=args.roi_radius, ground_truth=truth)
+        true_index = np.nonzero(probe.candidates.labels)[0]
+        if len(true_index) == 0:
+            raise RuntimeError("no true grasp found on the bench view: cannot choose a target")
+        target = probe.candidates.poses[np.random.default_rng(args.seed).choice(true_index)]
+        target_centre = target[:3, 3] + target[:3, 0] * hand.hand_depth / 2.0
+
+        def near_target(grasps):
+            return neighbourhood_mask(target, grasps.poses, hand.hand_depth)
+
+        figures["render_ms"] = _median(render_ms)
+        figures["cloud_ms"] = _median(cloud_ms)
+        figures["cloud_points"] = len(cloud)
+        for mode, keep in (("full", None), ("near_target", near_target)):
+            runs = []
+            for r in range(args.repeats):
+                rng = np.random.default_rng([args.seed, r])
+                t0 = time.perf_counter()
+                det = detector.detect(cloud, rng, centre=target_centre, radius=args.roi_radius, keep=keep, ground_truth=truth)
+                wall = (time.perf_counter() - t0) * 1e3
+                runs.append((det, wall))
+            timing = {stage: _median([d.timings[stage] for d, _ in runs]) for stage in runs[0][0].timings}
+            det = runs[0][0]
+            work = timing["preprocess"] + timing["sampling"] + timing["keep"] + timing["ground_truth"] + timing["images"] + timing["classification"]
+            figures[mode] = {
+                "timings_ms": timing,
+                "detection_ms": _median([w for _, w in runs]),
+                "samples": det.num_samples,
+                "points_after_voxel": det.num_points,
+                "candidates_found": _median([d.num_found for d, _ in runs]),
+                "candidates_scored": _median([d.num_kept for d, _ in runs]),
+                "valid_candidates": _median([int(d.candidates.labels.sum()) for d, _ in runs]),
+                "positives": _median([d.num_positives for d, _ in runs]),
+                "true_positives": _median([d.num_true_positives for d, _ in runs]),
+                "candidates_per_s": _median([d.num_found / max(w, 1e-9) * 1e3 for d, w in runs]),
+                "ratio_to_render": work / figures["render_ms"],
+            }
+    figures["classifier_channels"] = classifier.channels
+    return figures
+
+
+def _cloud_figures(args: argparse.Namespace) -> dict:
+    from vpenv.grasp.detector import GraspDetector
+    from vpenv.grasp.sampler import CandidateSampler, SamplerParams
+    from vpenv.pointcloud import PointCloud
+
+    if args.camera is None:
+        raise ValueError("--cloud needs --camera X,Y,Z (the position of the camera that saw the cloud)")
+    camera = np.array([float(v) for v in args.camera.split(",")])
+    if camera.shape != (3,):
+        raise ValueError(f"--camera must be X,Y,Z, got {args.camera!r}")
+    points = read_pcd(args.cloud)
+    cloud = PointCloud(points, None, camera)
+    classifier = _classifier(args)
+    out: dict = {"cloud": str(args.cloud), "points": len(points), "camera": camera.tolist(), "classifier_channels": classifier.channels, "runs": {}}
+    for samples in [int(s) for s in args.cloud_samples.split(",")]:
+        detector = GraspDetector(CandidateSampler(params=SamplerParams(num_samples=samples)), classifier)
+        detector.detect(cloud, np.random.default_rng(args.seed))  # warm-up
+        runs = [detector.detect(cloud, np.random.default_rng([args.seed, r])) for r in range(args.repeats)]
+        timing = {stage: _median([d.timings[stage] for d in runs]) for stage in runs[0].timings}
+        hand_search = timing["preprocess"] + timing["sampling"]
+        ref = GPD_REFERENCE.get(samples)
+        row = {
+            "timings_ms": timing,
+            "hand_search_s": hand_search / 1e3,
+            "full_detection_s": timing["total"] / 1e3,
+            "candidates_found": _median([d.num_found for d in runs]),
+            "hypotheses": samples * 8,
+            "positives": _median([d.num_positives for d in runs]),
+        }
+        if ref:
+            row["gpd_reference"] = ref
+            row["hand_search_speedup_vs_gpd"] = ref["hand_search_s"] / row["hand_search_s"]
+            row["full_detection_speedup_vs_gpd"] = ref["full_detection_s"] / row["full_detection_s"]
+        out["runs"][str(samples)] = row
+    return out
+
+
+def run(args: argparse.Namespace) -> int:
+    import torch
+
+    torch.set_num_threads(args.threads)
+    results: dict = {"threads": args.threads, "repeats": args.repeats, "device": args.device, "torch_threads": torch.get_num_threads()}
+    if args.cloud:
+        results["cloud_mode"] = _cloud_figures(args)
+        c = results["cloud_mode"]
+        print(f"cloud {c['cloud']}: {c['points']} points, {c['classifier_channels']}-channel classifier, {args.threads} thread(s)")
+        print(f"{'samples':>7} {'candidates':>10} {'hand search s':>13} {'GPD':>6} {'full s':>7} {'GPD':>6} {'x faster (search/full)':>22}")
+        for samples, row in c["runs"].items():
+            ref = row.get("gpd_reference", {})
+            print(
+                f"{samples:>7} {row['candidates_found']:>10.0f} {row['hand_search_s']:>13.3f} {ref.get('hand_search_s', float('nan')):>6.2f} "
+                f"{row['full_detection_s']:>7.3f} {ref.get('full_detection_s', float('nan')):>6.1f} "
+                f"{row.get('hand_search_speedup_vs_gpd', float('nan')):>10.1f} / {row.get('full_detection_speedup_vs_gpd', float('nan')):.1f}"
+            )
+            print("         stages ms: " + ", ".join(f"{k} {v:.1f}" for k, v in row["timings_ms"].items()))
+    else:
+        results["scene_mode"] = _box_scene_figures(args)
+        s = results["scene_mode"]
+        print(
+            f"box view {s['scene']['image'][0]}x{s['scene']['image'][1]} from {s['scene']['distance_m']} m: render {s['render_ms']:.1f} ms, "
+            f"cloud {s['cloud_ms']:.1f} ms ({s['cloud_points']} points); classifier {s['classifier_channels']} channels"
+        )
+        for mode in ("full", "near_target"):
+            m = s[mode]
+            t = m["timings_ms"]
+            print(
+                f"[{mode}] samples {m['samples']}, found {m['candidates_found']:.0f}, scored {m['candidates_scored']:.0f}, "
+                f"valid {m['valid_candidates']:.0f}, positives {m['positives']:.0f} (TP {m['true_positives']:.0f}); "
+                f"{m['candidates_per_s']:.0f} candidates/s"
+            )
+            print(
+                f"   ms: preprocess {t['preprocess']:.1f}, sampling {t['sampling']:.1f}, ground truth {t['ground_truth']:.1f}, "
+                f"images {t['images']:.1f}, classification {t['classification']:.1f}, detection {m['detection_ms']:.1f}; "
+                f"(work)/render = {m['ratio_to_render']:.2f}"
+            )
+    if args.json:
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json).write_text(json.dumps(results, indent=2) + "\n")
+        print(f"wrote {args.json}")
+    return 0
