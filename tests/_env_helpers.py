@@ -2,12 +2,12 @@
 
 from __future__ import annotations
 
-import gc
 from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
-import pybullet
+
+from vpenv.envs.soak import open_pybullet_connections, rss_mb  # noqa: F401  (re-exported for the tests)
 
 #: A small, fast env: tiny images, few views, few samples, the untrained classifier (so the
 #: tests never depend on the shipped weights' quality).
@@ -20,26 +20,6 @@ SMALL: dict[str, Any] = dict(
     target_samples=60,
     classifier="untrained",
 )
-
-
-def open_pybullet_connections(max_id: int = 256) -> int:
-    """How many PyBullet physics clients are connected in this process."""
-    gc.collect()
-    return sum(bool(pybullet.getConnectionInfo(physicsClientId=i)["isConnected"]) for i in range(max_id))
-
-
-def rss_mb() -> float:
-    """Current resident set size of this process (MB), from /proc (Linux) or getrusage."""
-    try:
-        with open("/proc/self/statm") as fh:
-            pages = int(fh.read().split()[1])
-        import os
-
-        return pages * os.sysconf("SC_PAGE_SIZE") / 2**20
-    except OSError:  # pragma: no cover - non-Linux
-        import resource
-
-        return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
 def comparable_info(info: Mapping[str, Any]) -> dict[str, Any]:

@@ -1,0 +1,110 @@
+"""vpenv evaluate: statistics, the results schema, determinism over workers, the CLI."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from _env_helpers import SMALL
+
+from vpenv.cli import main
+from vpenv.experiments.evaluate import evaluate_policies, format_table, save_results
+from vpenv.experiments.stats import mean_ci95, summarise_episodes, topn_accuracy, topn_curve
+
+TOPN_KEYS = {"1", "5", "10", "20", "50"}
+
+
+def test_topn_accuracy_counts_misses():
+    labels = [True, False, True]
+    assert topn_accuracy(labels, 1) == 1.0
+    assert topn_accuracy(labels, 2) == 0.5
+    assert topn_accuracy(labels, 10) == pytest.approx(0.2)  # 2 true among 3 detections, 7 misses
+    assert topn_accuracy([], 5) == 0.0
+    with pytest.raises(ValueError):
+        topn_accuracy(labels, 0)
+
+
+def test_mean_ci95_t_and_bootstrap():
+    x = np.array([0.0, 1.0, 2.0, 3.0, 4.0])
+    mean, lo, hi = mean_ci95(x)
+    # t(0.975, 4) = 2.7764; s = 1.5811; half = 2.7764 * 1.5811 / sqrt(5) = 1.9632
+    assert mean == 2.0 and lo == pytest.approx(2.0 - 1.9632, abs=1e-3) and hi == pytest.approx(2.0 + 1.9632, abs=1e-3)
+    m, a, b = mean_ci95(x, "bootstrap", np.random.default_rng(0))
+    assert m == 2.0 and 0.5 < a < 2.0 < b < 3.5
+    assert mean_ci95([0.3]) == (0.3, 0.3, 0.3)
+    with pytest.raises(ValueError):
+        mean_ci95([])
+    with pytest.raises(ValueError, match="rng"):
+        mean_ci95(x, "bootstrap")
+
+
+def test_summary_totals_and_topn_equal_mean_reward():
+    records = [
+        {"reward": 0.2, "positives": 3, "true_positives": 2, "detections": 5, "ranked_labels": [True, False, True]},
+        {"reward": 0.0, "positives": 0, "true_positives": 0, "detections": 1, "ranked_labels": []},
+    ]
+    s = summarise_episodes(records, topn=(1, 10))
+    assert s["true_positives"] == 2 and s["positives"] == 3 and s["accuracy"] == pytest.approx(2 / 3)
+    assert s["topn_accuracy"]["10"] == pytest.approx(s["mean_reward"]) == pytest.approx(0.1)
+    assert s["topn_accuracy"]["1"] == 0.5
+    assert s["episode_mean_accuracy"] == pytest.approx(2 / 3) and s["episodes_with_positives"] == 1
+    np.testing.assert_allclose(topn_curve(records, 3), [0.5, 0.25, 1 / 3])
+
+
+@pytest.fixture(scope="module")
+def two_episode_results():
+    return evaluate_policies(SMALL, ["random", "head-on", "oracle"], episodes=2, seed=3, workers=1, progress=False)
+
+
+def test_evaluate_schema_and_consistency(two_episode_results, tmp_path):
+    res = two_episode_results
+    assert set(res["config"]) >= {"env", "policies", "episodes", "seed"}
+    assert set(res["policies"]) == {"random", "head-on", "oracle"}
+    for name, s in res["policies"].items():
+        assert s["episodes"] == 2
+        assert isinstance(s["true_positives"], int) and isinstance(s["positives"], int)
+        assert s["true_positives"] <= s["positives"]
+        assert isinstance(s["accuracy"], float) and isinstance(s["mean_reward"], float)
+        lo, hi = s["reward_ci95"]
+        assert lo <= s["mean_reward"] <= hi
+        assert set(s["topn_accuracy"]) == TOPN_KEYS
+        assert s["topn_accuracy"]["10"] == pytest.approx(s["mean_reward"])  # n_top = 10
+    # the same episodes for every policy: same objects; the oracle is the best view
+    objects = {name: [r["object"] for r in recs] for name, recs in res["episodes"].items()}
+    assert objects["random"] == objects["head-on"] == objects["oracle"]
+    for i in range(2):
+        assert res["episodes"]["oracle"][i]["reward"] >= res["episodes"]["random"][i]["reward"]
+    paths = save_results(res, tmp_path)
+    loaded = json.loads(paths["results"].read_text())
+    assert loaded["policies"] == json.loads(json.dumps(res["policies"]))
+    assert paths["histograms"].stat().st_size > 1000 and paths["topn"].stat().st_size > 1000
+    table = format_table(res)
+    assert "oracle" in table and "top-50" in table
+
+
+def test_workers_do_not_change_results(two_episode_results):
+    parallel = evaluate_policies(SMALL, ["random", "head-on", "oracle"], episodes=2, seed=3, workers=2, progress=False)
+    strip = lambda res: {n: [{k: v for k, v in r.items() if k not in ("act_ms", "step_ms")} for r in recs] for n, recs in res["episodes"].items()}
+    assert strip(parallel) == strip(two_episode_results)
+    assert parallel["policies"] == two_episode_results["policies"]
+
+
+def test_evaluate_bad_arguments():
+    with pytest.raises(ValueError, match="unknown policy"):
+        evaluate_policies(SMALL, ["random", "psychic"], episodes=1)
+    with pytest.raises(ValueError, match="episodes"):
+        evaluate_policies(SMALL, ["random"], episodes=0)
+
+
+def test_cli_evaluate_writes_results(tmp_path, capsys):
+    rc = main(["evaluate", "--object-set", "boxes", "--split", "test", "--policies", "random,head-on", "--episodes", "2",
+               "--seed", "0", "--out", str(tmp_path), "--num-views", "8", "--image-size", "160x120", "--num-samples", "50",
+               "--classifier", "untrained", "--no-progress"])
+    assert rc == 0
+    out = capsys.readouterr().out
+    assert "mean reward" in out and "head-on" in out
+    res = json.loads((tmp_path / "results.json").read_text())
+    assert set(res["policies"]) == {"random", "head-on"} and res["config"]["episodes"] == 2
+    assert (tmp_path / "score_histograms.png").is_file() and (tmp_path / "topn_accuracy.png").is_file()
+    assert main(["evaluate", "--policies", "nobody", "--episodes", "1", "--out", str(tmp_path), "--classifier", "untrained"]) == 2
