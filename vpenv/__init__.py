@@ -9,6 +9,8 @@ try:  # registration needs only gymnasium; the env module is imported lazily by 
 
     if "ViewpointGrasp-v0" not in registry:
         register(id="ViewpointGrasp-v0", entry_point="vpenv.envs.viewpoint_env:ViewpointGraspEnv")
+    if "ViewpointGraspReplay-v0" not in registry:
+        register(id="ViewpointGraspReplay-v0", entry_point="vpenv.envs.replay:ReplayViewpointEnv")
 except ImportError:  # pragma: no cover - gymnasium is a hard dependency
     pass
 

@@ -1,0 +1,153 @@
+"""A viewpoint policy trained with Stable-Baselines3 (``learned:PATH``; needs the ``train`` extra).
+
+:class:`LearnedPolicy` loads a saved SB3 model (``.zip``); the algorithm (PPO, MaskablePPO, A2C or
+DQN) is read from the saved policy class, so any of them loads with the same call. For a discrete
+action space it computes the model's per-view preferences (logits, or Q-values for DQN), removes
+the views the observation's ``action_mask`` marks infeasible, and takes the best one
+(``deterministic=True``) or samples from the masked softmax with the policy's own seeded
+generator. Continuous-action models act through ``model.predict``.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from gymnasium import spaces
+from numpy.typing import NDArray
+
+INSTALL_HINT = 'pip install "vpenv[train]"'
+
+
+def require_sb3() -> None:
+    """Raise a clear ImportError when Stable-Baselines3 / sb3-contrib are not installed."""
+    try:
+        import sb3_contrib  # noqa: F401, PLC0415
+        import stable_baselines3  # noqa: F401, PLC0415
+    except ImportError as exc:
+        raise ImportError(f"LearnedPolicy needs Stable-Baselines3 and sb3-contrib: {INSTALL_HINT} ({exc})") from exc
+
+
+def detect_algorithm(path: str | os.PathLike) -> str:
+    """``"ppo_mask"``, ``"ppo"``, ``"a2c"`` or ``"dqn"``: the algorithm that saved ``path``."""
+    require_sb3()
+    from sb3_contrib.common.maskable.policies import MaskableActorCriticPolicy  # noqa: PLC0415
+    from stable_baselines3.common.policies import ActorCriticPolicy  # noqa: PLC0415
+    from stable_baselines3.common.save_util import load_from_zip_file  # noqa: PLC0415
+    from stable_baselines3.dqn.policies import DQNPolicy  # noqa: PLC0415
+
+    data, _, _ = load_from_zip_file(path, load_data=True, device="cpu", print_system_info=False)
+    if data is None or "policy_class" not in data:
+        raise ValueError(f"{path} is not a Stable-Baselines3 model (no policy_class in its data)")
+    policy_class = data["policy_class"]
+    if not isinstance(policy_class, type):
+        raise ValueError(f"{path}: cannot read the saved policy class ({policy_class!r})")
+    if issubclass(policy_class, MaskableActorCriticPolicy):
+        return "ppo_mask"
+    if issubclass(policy_class, DQNPolicy):
+        return "dqn"
+    if issubclass(policy_class, ActorCriticPolicy):
+        return "ppo" if "clip_range" in data else "a2c"
+    raise ValueError(f"{path}: unsupported policy class {policy_class.__name__} (PPO, MaskablePPO, A2C or DQN models)")
+
+
+def algorithm_class(name: str) -> type:
+    """The SB3 algorithm class for ``name`` (``ppo``, ``ppo_mask``, ``a2c``, ``dqn``)."""
+    require_sb3()
+    from sb3_contrib import MaskablePPO  # noqa: PLC0415
+    from stable_baselines3 import A2C, DQN, PPO  # noqa: PLC0415
+
+    classes = {"ppo": PPO, "ppo_mask": MaskablePPO, "a2c": A2C, "dqn": DQN}
+    if name not in classes:
+        raise ValueError(f"unknown algorithm {name!r}; known: {', '.join(sorted(classes))}")
+    return classes[name]
+
+
+class LearnedPolicy:
+    """A saved SB3 model acting as a viewpoint policy.
+
+    Args:
+        path: the model's ``.zip`` (as written by ``model.save`` / ``vpenv train-policy``).
+        deterministic: take the best feasible view (True) or sample from the masked policy.
+        device: torch device for inference (``"cpu"`` by default).
+    """
+
+    def __init__(self, path: str | os.PathLike, deterministic: bool = True, device: str = "cpu") -> None:
+        require_sb3()
+        path = Path(path)
+        if not path.is_file():
+            raise FileNotFoundError(f"no saved model at {path}")
+        self.path = path
+        self.deterministic = bool(deterministic)
+        self.algo = detect_algorithm(path)
+        self.model = algorithm_class(self.algo).load(path, device=device)
+        self.action_space = self.model.action_space
+        self.observation_space = self.model.observation_space
+        self._rng = np.random.default_rng()
+
+    @classmethod
+    def from_env(cls, env: Any, arg: str | None) -> LearnedPolicy:
+        """Build from a ``learned:PATH`` spec and check the model fits ``env``'s spaces."""
+        if not arg:
+            raise ValueError("the learned policy needs a model path: learned:PATH")
+        policy = cls(arg)
+        policy.check_spaces(env.observation_space, env.action_space)
+        return policy
+
+    def check_spaces(self, observation_space: spaces.Space, action_space: spaces.Space) -> None:
+        """Raise ValueError when the model was trained on other spaces than the env's."""
+        if action_space != self.action_space:
+            raise ValueError(f"model {self.path} acts in {self.action_space}, the env in {action_space}")
+        if not isinstance(observation_space, spaces.Dict) or not isinstance(self.observation_space, spaces.Dict):
+            if observation_space != self.observation_space:
+                raise ValueError(f"model {self.path} observes {self.observation_space}, the env {observation_space}")
+            return
+        if set(observation_space.spaces) != set(self.observation_space.spaces):
+            raise ValueError(
+                f"model {self.path} observes keys {sorted(self.observation_space.spaces)}, "
+                f"the env {sorted(observation_space.spaces)} (include_depth must match)"
+            )
+        for key, space in observation_space.spaces.items():
+            if space.shape != self.observation_space[key].shape:
+                raise ValueError(f"observation {key!r}: model expects shape {self.observation_space[key].shape}, env gives {space.shape}")
+
+    def reset(self, seed: int | None = None) -> None:
+        """Start an episode; ``seed`` seeds the sampling of a stochastic policy."""
+        self._rng = np.random.default_rng(seed)
+
+    def action_preferences(self, obs: dict[str, NDArray]) -> NDArray[np.float64]:
+        """Per-action logits (actor-critic) or Q-values (DQN) ``(K,)`` for one observation."""
+        if not isinstance(self.action_space, spaces.Discrete):
+            raise TypeError("action preferences exist only for a Discrete action space")
+        import torch as th  # noqa: PLC0415
+
+        policy = self.model.policy
+        obs_tensor, _ = policy.obs_to_tensor(obs)
+        with th.no_grad():
+            if self.algo == "dqn":
+                prefs = policy.q_net(obs_tensor)
+            else:
+                prefs = policy.get_distribution(obs_tensor).distribution.logits
+        return prefs.reshape(-1).cpu().numpy().astype(np.float64)
+
+    def act(self, obs: dict[str, NDArray]) -> Any:
+        """The view to take for ``obs`` (an ``int`` index, or a ``(2,)`` array if continuous)."""
+        if not isinstance(self.action_space, spaces.Discrete):
+            action, _ = self.model.predict(obs, deterministic=self.deterministic)
+            return np.asarray(action, dtype=np.float32).reshape(self.action_space.shape)
+        prefs = self.action_preferences(obs)
+        mask = np.asarray(obs.get("action_mask", np.ones_like(prefs)), dtype=np.float64).reshape(-1) > 0.5
+        if mask.shape != prefs.shape:
+            raise ValueError(f"action_mask has {mask.size} entries for {prefs.size} actions")
+        if not mask.any():
+            mask = np.ones_like(mask)
+        if self.deterministic or self.algo == "dqn":
+            return int(np.argmax(np.where(mask, prefs, -np.inf)))
+        logits = np.where(mask, prefs, -np.inf)
+        probs = np.exp(logits - logits.max())
+        return int(self._rng.choice(prefs.size, p=probs / probs.sum()))
+
+
+__all__ = ["INSTALL_HINT", "LearnedPolicy", "algorithm_class", "detect_algorithm", "require_sb3"]

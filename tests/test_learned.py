@@ -1,0 +1,121 @@
+"""LearnedPolicy (policies/learned.py): loading SB3 models, masking, make_policy, optional extra."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import textwrap
+
+import numpy as np
+import pytest
+
+from policies import make_policy
+from policies.learned import INSTALL_HINT, LearnedPolicy, detect_algorithm
+from vpenv.envs.replay import ReplayViewpointEnv, make_synthetic_replay
+
+
+@pytest.fixture(scope="module")
+def env() -> ReplayViewpointEnv:
+    return ReplayViewpointEnv(data=make_synthetic_replay(32, 8, np.random.default_rng(0)), masked_reward=0.0)
+
+
+@pytest.fixture(scope="module")
+def models(env, tmp_path_factory) -> dict[str, str]:
+    from sb3_contrib import MaskablePPO
+    from stable_baselines3 import A2C, DQN, PPO
+
+    from policies.features import MaskableViewScoringPolicy, ViewScoringDQNPolicy, ViewScoringPolicy
+
+    root = tmp_path_factory.mktemp("models")
+    built = {
+        "ppo_mask": MaskablePPO(MaskableViewScoringPolicy, env, n_steps=32, batch_size=32, n_epochs=1, seed=0),
+        "ppo": PPO(ViewScoringPolicy, env, n_steps=32, batch_size=32, n_epochs=1, seed=0),
+        "a2c": A2C("MultiInputPolicy", env, n_steps=8, seed=0),
+        "dqn": DQN(ViewScoringDQNPolicy, env, learning_starts=16, batch_size=16, seed=0),
+    }
+    paths = {}
+    for name, model in built.items():
+        model.learn(64)
+        paths[name] = str(root / f"{name}.zip")
+        model.save(paths[name])
+    return paths
+
+
+@pytest.mark.parametrize("algo", ["ppo_mask", "ppo", "a2c", "dqn"])
+def test_algorithm_is_detected_and_the_policy_acts(models, env, algo):
+    assert detect_algorithm(models[algo]) == algo
+    policy = LearnedPolicy(models[algo])
+    assert policy.algo == algo
+    policy.reset(seed=0)
+    for seed in range(5):
+        obs, _ = env.reset(seed=seed)
+        action = policy.act(obs)
+        assert isinstance(action, int) and env.action_masks()[action]
+        assert policy.action_preferences(obs).shape == (8,)
+
+
+def test_deterministic_policy_takes_the_best_feasible_view(models, env):
+    policy = LearnedPolicy(models["ppo_mask"])
+    obs, _ = env.reset(seed=1)
+    prefs = policy.action_preferences(obs)
+    assert policy.act(obs) == int(np.argmax(prefs))
+    only = int(np.argsort(prefs)[0])  # the least preferred view, made the only feasible one
+    obs["action_mask"] = np.zeros(8, dtype=np.float32)
+    obs["action_mask"][only] = 1.0
+    assert policy.act(obs) == only
+
+
+def test_stochastic_policy_is_seeded_by_reset(models, env):
+    policy = LearnedPolicy(models["ppo"], deterministic=False)
+    obs, _ = env.reset(seed=2)
+    feasible = np.flatnonzero(obs["action_mask"] > 0.5)
+
+    def draws(seed: int) -> list[int]:
+        policy.reset(seed=seed)
+        return [policy.act(obs) for _ in range(40)]
+
+    assert draws(5) == draws(5)
+    assert len(set(draws(5))) > 1 and set(draws(6)) <= set(feasible.tolist())
+
+
+def test_make_policy_learned_spec(models, env):
+    policy = make_policy(f"learned:{models['ppo_mask']}", env)
+    assert isinstance(policy, LearnedPolicy)
+    obs, _ = env.reset(seed=0)
+    assert env.action_masks()[policy.act(obs)]
+    with pytest.raises(ValueError, match="learned:PATH"):
+        make_policy("learned", env)
+
+
+def test_space_mismatch_and_missing_file_are_clear_errors(models, tmp_path):
+    other = ReplayViewpointEnv(data=make_synthetic_replay(4, 6, np.random.default_rng(0)))
+    with pytest.raises(ValueError, match="acts in"):
+        LearnedPolicy.from_env(other, models["ppo"])
+    with pytest.raises(FileNotFoundError):
+        LearnedPolicy(tmp_path / "none.zip")
+
+
+def test_without_stable_baselines3_the_package_works_and_learned_says_what_to_install(models):
+    script = textwrap.dedent(
+        f"""
+        import sys
+        sys.modules["stable_baselines3"] = None   # simulate a machine without the train extra
+        sys.modules["sb3_contrib"] = None
+        import vpenv, policies
+        from policies import make_policy
+        from vpenv.envs.replay import ReplayViewpointEnv, make_synthetic_replay
+        import numpy as np
+        env = ReplayViewpointEnv(data=make_synthetic_replay(4, 8, np.random.default_rng(0)))
+        obs, _ = env.reset(seed=0)
+        for name in ("random", "head-on"):
+            p = make_policy(name, env); p.reset(0); p.act(obs)
+        assert "stable_baselines3" not in [m for m in sys.modules if sys.modules[m] is not None]
+        try:
+            make_policy("learned:{models['ppo']}", env)
+        except ImportError as exc:
+            print("ERROR:", exc)
+        """
+    )
+    result = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120)
+    assert result.returncode == 0, result.stderr
+    assert INSTALL_HINT in result.stdout and 'pip install "vpenv[train]"' in result.stdout

@@ -1,0 +1,84 @@
+"""``vpenv replay``: build and inspect replay files for fast RL training (DESIGN.md 8b)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+NAME = "replay"
+HELP = "build a replay (.npz) of training-split episodes with every view's outcome; inspect one"
+DESCRIPTION = (
+    "build: run live ViewpointGrasp-v0 episodes on the TRAINING split and record each episode's "
+    "observation and the outcome of all K views (env.unwrapped.evaluate_view), for "
+    "ViewpointGraspReplay-v0. info: print a replay's card and summary (optionally its steps/s)."
+)
+
+
+def _kwargs(items: list[str] | None) -> dict:
+    import yaml  # noqa: PLC0415
+
+    result = {}
+    for item in items or []:
+        key, sep, value = item.partition(":")
+        if not sep or not key:
+            raise SystemExit(f"--env-kwargs expects key:value, got {item!r}")
+        result[key] = yaml.safe_load(value)
+    return result
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    sub = parser.add_subparsers(dest="replay_command", metavar="{build,info}")
+    build = sub.add_parser("build", help="record training-split episodes with all K view outcomes")
+    build.add_argument("--out", required=True, help="output .npz")
+    build.add_argument("--episodes", type=int, default=200)
+    build.add_argument("--seed", type=int, default=0, help="episode i is reset with seed SEED + i")
+    build.add_argument("--workers", type=int, default=1, help="processes (spawn); results do not depend on it")
+    build.add_argument("--config", default=None, help="take the env kwargs from this train config's ViewpointGrasp-v0 section")
+    build.add_argument("--env-kwargs", nargs="*", default=None, metavar="KEY:VALUE", help="env kwargs (override the config's)")
+    build.add_argument("--no-progress", action="store_true")
+    info = sub.add_parser("info", help="print a replay's card and summary")
+    info.add_argument("path")
+    info.add_argument("--steps-per-second", type=int, default=0, metavar="STEPS", help="also time STEPS replay steps")
+
+
+def _build(args: argparse.Namespace) -> int:
+    from vpenv.envs.replay import collect_replay  # noqa: PLC0415
+
+    env_kwargs: dict = {}
+    if args.config:
+        from train.train_sb3 import LIVE_ENV_ID, load_config  # noqa: PLC0415
+
+        config = load_config(args.config)
+        if LIVE_ENV_ID not in config:
+            raise SystemExit(f"config {args.config} has no {LIVE_ENV_ID} section")
+        env_kwargs.update(config[LIVE_ENV_ID].get("env_kwargs") or {})
+    env_kwargs.update(_kwargs(args.env_kwargs))
+    env_kwargs["split"] = env_kwargs.get("split", "train")
+    data = collect_replay(env_kwargs, episodes=args.episodes, seed=args.seed, workers=args.workers, show_progress=not args.no_progress)
+    data.card["command"] = "vpenv " + " ".join(sys.argv[1:])
+    path = data.save(args.out)
+    print(json.dumps(data.card, indent=2))
+    print(f"wrote {path} ({Path(path).stat().st_size / 1e6:.2f} MB, {data.num_episodes} episodes x {data.num_views} views)")
+    return 0
+
+
+def _info(args: argparse.Namespace) -> int:
+    from vpenv.envs.replay import ReplayData, ReplayViewpointEnv, steps_per_second  # noqa: PLC0415
+
+    data = ReplayData.load(args.path)
+    print(json.dumps({"card": data.card, "summary": data.summary()}, indent=2))
+    if args.steps_per_second > 0:
+        env = ReplayViewpointEnv(data=data)
+        print(f"replay env: {steps_per_second(env, args.steps_per_second):.0f} steps/s (reset+step, random feasible views)")
+    return 0
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.replay_command == "build":
+        return _build(args)
+    if args.replay_command == "info":
+        return _info(args)
+    print("usage: vpenv replay {build,info} ... (see vpenv replay --help)", file=sys.stderr)
+    return 2

@@ -1,0 +1,522 @@
+"""Replay environment for fast RL training (DESIGN.md section 8b).
+
+An episode of ``ViewpointGrasp-v0`` is a contextual bandit: one observation, one choice among
+``K`` views. :func:`collect_replay` runs live episodes on *training* objects and records, for each,
+the observation and the outcome of every one of the ``K`` views (``env.unwrapped.evaluate_view``,
+which is exact: a view's noise and sampling are derived from the episode seed and the view).
+:class:`ReplayViewpointEnv` (``ViewpointGraspReplay-v0``) replays those episodes with the same
+observation and action spaces at thousands of steps per second. Learned policies are evaluated on
+live episodes of the test split, never on the replay.
+
+Storage is one ``.npz`` (no pickle): ``obs__<key>`` ``(N, ...)`` arrays, ``outcome__<name>``
+``(N, K)`` arrays (``reward`` and the info counts), ``episode_seeds`` ``(N,)`` and ``card_json``
+(a JSON string: env id and kwargs, split, episodes, seed, wall time, summary figures).
+"""
+
+from __future__ import annotations
+
+import json
+import multiprocessing
+import os
+import time
+from collections.abc import Callable, Sequence
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+from numpy.typing import NDArray
+
+from vpenv import __version__
+from vpenv.envs.observation import OBSERVATION_KEYS, make_observation_space
+
+#: Per-view outcome arrays stored for every episode, with their dtypes.
+OUTCOME_FIELDS: dict[str, type] = {
+    "reward": np.float32,
+    "detections": np.int32,
+    "positives": np.int32,
+    "true_positives": np.int32,
+    "accuracy": np.float32,
+    "is_success": np.bool_,
+    "empty_view": np.bool_,
+    "view_theta": np.float32,
+    "view_phi": np.float32,
+}
+#: ``info`` entries of a replayed step copied from the stored outcomes (``reward`` is ``topn_accuracy``).
+INFO_FIELDS = ("detections", "positives", "true_positives", "accuracy", "is_success", "empty_view", "view_theta", "view_phi")
+REPLAY_FORMAT = "vpenv-replay-1"
+
+
+@dataclass
+class ReplayData:
+    """Episodes with the outcome of every view.
+
+    Attributes:
+        observations: observation key -> ``(N, ...)`` array (dtype of the observation space).
+        outcomes: name in :data:`OUTCOME_FIELDS` -> ``(N, K)`` array.
+        episode_seeds: ``(N,)`` reset seeds of the live episodes.
+        card: provenance and summary (JSON-serialisable).
+    """
+
+    observations: dict[str, NDArray]
+    outcomes: dict[str, NDArray]
+    episode_seeds: NDArray[np.int64]
+    card: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        missing = [key for key in OBSERVATION_KEYS if key not in self.observations]
+        if missing:
+            raise ValueError(f"replay data lacks observation entries {missing}")
+        missing = [name for name in OUTCOME_FIELDS if name not in self.outcomes]
+        if missing:
+            raise ValueError(f"replay data lacks outcome entries {missing}")
+        n = len(self.episode_seeds)
+        if n == 0:
+            raise ValueError("replay data holds no episodes")
+        k = self.outcomes["reward"].shape[1] if self.outcomes["reward"].ndim == 2 else -1
+        for key, value in {**self.observations, **self.outcomes}.items():
+            if value.shape[0] != n:
+                raise ValueError(f"replay entry {key!r} has {value.shape[0]} episodes, expected {n}")
+        for name, value in self.outcomes.items():
+            if value.shape != (n, k):
+                raise ValueError(f"outcome {name!r} must have shape ({n}, K), got {value.shape}")
+        if self.observations["action_mask"].shape != (n, k):
+            raise ValueError(f"action_mask must have shape ({n}, {k}), got {self.observations['action_mask'].shape}")
+
+    @property
+    def num_episodes(self) -> int:
+        return int(len(self.episode_seeds))
+
+    @property
+    def num_views(self) -> int:
+        return int(self.outcomes["reward"].shape[1])
+
+    @property
+    def include_depth(self) -> bool:
+        return "depth" in self.observations
+
+    @property
+    def depth_size(self) -> int:
+        return int(self.observations["depth"].shape[-1]) if self.include_depth else 64
+
+    def observation_space(self) -> spaces.Dict:
+        """The observation space of the live env these episodes came from."""
+        return make_observation_space(self.num_views, include_depth=self.include_depth, depth_size=self.depth_size)
+
+    def summary(self) -> dict[str, float]:
+        """Mean reward of a uniformly random feasible view, of the best view (oracle) and of the
+        best single fixed view index; the oracle's success rate."""
+        reward = self.outcomes["reward"].astype(np.float64)
+        mask = self.observations["action_mask"] > 0.5
+        feasible_reward = np.where(mask, reward, 0.0)
+        random_mean = float(np.mean(feasible_reward.sum(axis=1) / np.maximum(mask.sum(axis=1), 1)))
+        success = np.where(mask, self.outcomes["is_success"], False)
+        return {
+            "episodes": self.num_episodes,
+            "num_views": self.num_views,
+            "mean_reward_random_view": random_mean,
+            "mean_reward_oracle": float(feasible_reward.max(axis=1).mean()),
+            "mean_reward_best_fixed_view": float(feasible_reward.mean(axis=0).max()),
+            "success_rate_oracle": float(success.any(axis=1).mean()),
+        }
+
+    def save(self, path: str | os.PathLike) -> Path:
+        """Write the ``.npz`` (compressed, no pickle) and return its path."""
+        path = Path(path)
+        if path.suffix != ".npz":
+            raise ValueError(f"replay files are .npz, got {path}")
+        path.parent.mkdir(parents=True, exist_ok=True)
+        arrays: dict[str, NDArray] = {f"obs__{k}": v for k, v in self.observations.items()}
+        arrays.update({f"outcome__{k}": v for k, v in self.outcomes.items()})
+        card = {"format": REPLAY_FORMAT, **self.card}
+        arrays["episode_seeds"] = np.asarray(self.episode_seeds, dtype=np.int64)
+        arrays["card_json"] = np.array(json.dumps(card, sort_keys=True))
+        np.savez_compressed(path, **arrays)
+        return path
+
+    @classmethod
+    def load(cls, path: str | os.PathLike) -> ReplayData:
+        """Read a file written by :meth:`save`."""
+        path = Path(path)
+        if not path.is_file():
+            raise FileNotFoundError(f"replay file {path} does not exist (build one with `vpenv replay build`)")
+        with np.load(path, allow_pickle=False) as data:
+            if "card_json" not in data.files:
+                raise ValueError(f"{path} is not a vpenv replay file (no card_json)")
+            card = json.loads(str(data["card_json"]))
+            if card.get("format") != REPLAY_FORMAT:
+                raise ValueError(f"{path}: unsupported replay format {card.get('format')!r}, expected {REPLAY_FORMAT}")
+            observations = {k[len("obs__"):]: data[k] for k in data.files if k.startswith("obs__")}
+            outcomes = {k[len("outcome__"):]: data[k] for k in data.files if k.startswith("outcome__")}
+            seeds = data["episode_seeds"]
+        return cls(observations=observations, outcomes=outcomes, episode_seeds=seeds, card=card)
+
+    @classmethod
+    def concatenate(cls, parts: Sequence[ReplayData], card: dict[str, Any] | None = None) -> ReplayData:
+        """Join replay data with the same spaces (episodes in order)."""
+        if not parts:
+            raise ValueError("nothing to concatenate")
+        keys = set(parts[0].observations)
+        for part in parts[1:]:
+            if set(part.observations) != keys or part.num_views != parts[0].num_views:
+                raise ValueError("cannot concatenate replay data with different observation spaces")
+        return cls(
+            observations={k: np.concatenate([p.observations[k] for p in parts]) for k in parts[0].observations},
+            outcomes={k: np.concatenate([p.outcomes[k] for p in parts]) for k in OUTCOME_FIELDS},
+            episode_seeds=np.concatenate([p.episode_seeds for p in parts]),
+            card=dict(card if card is not None else parts[0].card),
+        )
+
+
+class ReplayViewpointEnv(gym.Env):
+    """``ViewpointGraspReplay-v0``: replays recorded episodes with the live env's spaces.
+
+    ``reset`` draws a stored episode (uniformly, from ``self.np_random``; or the one named by
+    ``options={"episode": i}``), ``step(a)`` returns view ``a``'s recorded reward and ends the
+    episode. ``info`` carries the recorded counts (``detections``, ``positives``,
+    ``true_positives``, ``accuracy``, ``topn_accuracy``, ``is_success``, ``empty_view``,
+    ``view_theta``, ``view_phi``), ``action_mask`` and ``episode_index``; the live env's
+    ``ranked_scores``/``ranked_labels`` and ``timings`` are not recorded.
+
+    Args:
+        path: a replay ``.npz`` from ``vpenv replay build``.
+        data: already loaded :class:`ReplayData` (instead of ``path``).
+        episodes: optional indices of the stored episodes to use (e.g. a hold-out slice).
+        masked_reward: what a masked (infeasible) view gives. ``None`` (default): a ValueError,
+            as in the live env; a number: that reward, with ``info["masked"] = True`` (for
+            algorithms that cannot mask, such as DQN's epsilon-greedy exploration).
+    """
+
+    metadata = {"render_modes": []}
+
+    def __init__(
+        self,
+        path: str | os.PathLike | None = None,
+        data: ReplayData | None = None,
+        episodes: Sequence[int] | None = None,
+        masked_reward: float | None = None,
+        render_mode: str | None = None,
+    ) -> None:
+        if (path is None) == (data is None):
+            raise ValueError("ReplayViewpointEnv needs exactly one of path= or data=")
+        if render_mode is not None:
+            raise ValueError(f"ReplayViewpointEnv does not render (render_mode={render_mode!r})")
+        self.render_mode = None
+        self.data = ReplayData.load(path) if data is None else data
+        self.path = None if path is None else str(path)
+        if episodes is None:
+            self._episodes = np.arange(self.data.num_episodes)
+        else:
+            self._episodes = np.asarray(list(episodes), dtype=np.int64)
+            if self._episodes.size == 0 or self._episodes.min() < 0 or self._episodes.max() >= self.data.num_episodes:
+                raise ValueError(f"episodes must be non-empty indices in [0, {self.data.num_episodes})")
+        self.masked_reward = None if masked_reward is None else float(masked_reward)
+        self.num_views = self.data.num_views
+        self.observation_space = self.data.observation_space()
+        self.action_space = spaces.Discrete(self.num_views)
+        self._index: int | None = None
+        self._done = True
+
+    @property
+    def num_episodes(self) -> int:
+        """Episodes this env draws from."""
+        return int(self._episodes.size)
+
+    def _observation(self, index: int) -> dict[str, NDArray]:
+        return {key: np.array(value[index], copy=True) for key, value in self.data.observations.items()}
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[dict[str, NDArray], dict[str, Any]]:
+        super().reset(seed=seed)
+        if options and "episode" in options:
+            index = int(options["episode"])
+            if not 0 <= index < self.data.num_episodes:
+                raise ValueError(f"episode {index} out of range [0, {self.data.num_episodes})")
+        else:
+            index = int(self._episodes[int(self.np_random.integers(self._episodes.size))])
+        self._index, self._done = index, False
+        mask = self.action_masks()
+        return self._observation(index), {"episode_index": index, "episode_seed": int(self.data.episode_seeds[index]), "action_mask": mask}
+
+    def action_masks(self) -> NDArray[np.bool_]:
+        """Feasible views of the current episode (sb3-contrib MaskablePPO)."""
+        if self._index is None:
+            raise RuntimeError("call reset() before action_masks()")
+        return self.data.observations["action_mask"][self._index] > 0.5
+
+    def _action_index(self, action: Any) -> int:
+        value = np.asarray(action)
+        if value.size != 1:
+            raise ValueError(f"action must be one integer view index, got {action!r}")
+        scalar = value.reshape(-1)[0]
+        if not np.issubdtype(value.dtype, np.integer) and not (np.issubdtype(value.dtype, np.floating) and float(scalar).is_integer()):
+            raise ValueError(f"action must be one integer view index, got {action!r}")
+        index = int(scalar)
+        if not 0 <= index < self.num_views:
+            raise ValueError(f"action {index} out of range [0, {self.num_views})")
+        return index
+
+    def evaluate_view(self, action: Any) -> tuple[float, dict[str, Any]]:
+        """The recorded outcome of view ``action`` in the current episode (does not advance it)."""
+        if self._index is None:
+            raise RuntimeError("call reset() before evaluate_view()")
+        view = self._action_index(action)
+        row = self._index
+        out = self.data.outcomes
+        mask = self.action_masks()
+        if not mask[view]:
+            if self.masked_reward is None:
+                raise ValueError(f"action {view} is masked: view {view} is infeasible in this episode; use action_masks()")
+            reward = self.masked_reward
+            info_masked: dict[str, Any] = {name: 0 for name in ("detections", "positives", "true_positives")}
+            info_masked.update(accuracy=0.0, topn_accuracy=reward, is_success=bool(reward >= 0.5), empty_view=True)
+            info_masked.update(view_theta=float(out["view_theta"][row, view]), view_phi=float(out["view_phi"][row, view]))
+            info_masked.update(action_mask=mask, episode_index=row, masked=True)
+            return reward, info_masked
+        info: dict[str, Any] = {"masked": False}
+        for name in INFO_FIELDS:
+            value = out[name][row, view]
+            info[name] = bool(value) if out[name].dtype == np.bool_ else (int(value) if np.issubdtype(out[name].dtype, np.integer) else float(value))
+        reward = float(out["reward"][row, view])
+        info["topn_accuracy"] = reward
+        info["action_mask"] = mask
+        info["episode_index"] = row
+        return reward, info
+
+    def step(self, action: Any) -> tuple[dict[str, NDArray], float, bool, bool, dict[str, Any]]:
+        if self._index is None or self._done:
+            raise RuntimeError("call reset() before step(): a replay episode is one step")
+        reward, info = self.evaluate_view(action)
+        self._done = True
+        return self._observation(self._index), reward, True, False, info
+
+
+def make_synthetic_replay(
+    num_episodes: int,
+    num_views: int,
+    rng: np.random.Generator,
+    include_depth: bool = False,
+    depth_size: int = 36,
+    min_elevation: float = 0.2,
+    masked_fraction: float = 0.2,
+) -> ReplayData:
+    """A replay with the real spaces whose reward is a known function of the view (no simulator).
+
+    For smoke-testing training pipelines in seconds: random target rotations, the fixed
+    hemisphere of candidate views expressed in each target's frame, a ``masked_fraction`` of the
+    views masked (never view 0), and reward ``max(0, -d_x)`` for the view direction ``d`` in the grasp
+    frame (head-on views are best), ``is_success = reward >= 0.5``. The card says it is synthetic.
+    """
+    from vpenv import geometry  # noqa: PLC0415
+
+    if num_episodes < 1 or num_views < 1:
+        raise ValueError(f"need at least one episode and one view, got {num_episodes}, {num_views}")
+    world = geometry.fibonacci_hemisphere(num_views, min_elevation)
+    from scipy.spatial.transform import Rotation  # noqa: PLC0415
+
+    rot = Rotation.random(num_episodes, random_state=rng).as_matrix()
+    directions = np.einsum("kj,nji->nki", world, rot)  # R^T d for each episode
+    theta, phi = geometry.direction_to_angles(directions)
+    if not 0.0 <= masked_fraction < 1.0:
+        raise ValueError(f"masked_fraction must be in [0, 1), got {masked_fraction}")
+    mask = rng.random((num_episodes, num_views)) >= masked_fraction
+    mask[:, 0] = True
+    category = np.zeros((num_episodes, 3), dtype=np.float32)
+    category[np.arange(num_episodes), rng.integers(0, 2, num_episodes)] = 1.0
+    observations: dict[str, NDArray] = {
+        "target_position": rng.uniform(-0.2, 0.2, (num_episodes, 3)).astype(np.float32),
+        "target_rotation": geometry.rotation_to_6d(rot).astype(np.float32),
+        "category": category,
+        "view_directions": directions.reshape(num_episodes, -1).astype(np.float32),
+        "view_angles": np.stack([theta, phi], axis=-1).reshape(num_episodes, -1).astype(np.float32),
+        "action_mask": mask.astype(np.float32),
+    }
+    if include_depth:
+        observations["depth"] = rng.integers(0, 256, (num_episodes, 1, depth_size, depth_size), dtype=np.uint8)
+    reward = np.where(mask, np.clip(-directions[..., 0], 0.0, 1.0), 0.0)
+    outcomes = {name: np.zeros((num_episodes, num_views), dtype=dtype) for name, dtype in OUTCOME_FIELDS.items()}
+    outcomes["reward"] = reward.astype(np.float32)
+    outcomes["true_positives"] = np.round(reward * 10).astype(np.int32)
+    outcomes["positives"] = np.where(mask, 10, 0).astype(np.int32)
+    outcomes["detections"] = outcomes["positives"].copy()
+    outcomes["accuracy"] = reward.astype(np.float32)
+    outcomes["is_success"] = reward >= 0.5
+    outcomes["empty_view"] = ~mask
+    outcomes["view_theta"] = theta.astype(np.float32)
+    outcomes["view_phi"] = phi.astype(np.float32)
+    card = {"kind": "synthetic replay (reward = max(0, -d_x)); not simulator data", "episodes": num_episodes, "env_kwargs": {}}
+    return ReplayData(observations, outcomes, np.arange(num_episodes, dtype=np.int64), card)
+
+
+# --------------------------------------------------------------------------------------------
+# Building a replay from live episodes
+
+
+def _episode_outcomes(env: gym.Env, seed: int) -> tuple[dict[str, NDArray], dict[str, NDArray], float]:
+    """Reset ``env`` with ``seed`` and evaluate every feasible view; returns (obs, outcomes, seconds).
+
+    Masked views are not evaluated (the live env refuses them): they keep reward 0 and zero
+    counts, with ``empty_view`` True and the view's angles from the observation.
+    """
+    obs, _ = env.reset(seed=int(seed))
+    base = env.unwrapped
+    num_views = int(base.action_space.n)
+    mask = np.asarray(base.action_masks(), dtype=bool)
+    angles = np.asarray(obs["view_angles"], dtype=np.float32).reshape(num_views, 2)
+    outcomes = {name: np.zeros(num_views, dtype=dtype) for name, dtype in OUTCOME_FIELDS.items()}
+    outcomes["view_theta"][:] = angles[:, 0]
+    outcomes["view_phi"][:] = angles[:, 1]
+    outcomes["empty_view"][:] = True
+    start = time.perf_counter()
+    for view in np.flatnonzero(mask):
+        reward, info = base.evaluate_view(int(view))
+        outcomes["reward"][view] = reward
+        for name in INFO_FIELDS:
+            outcomes[name][view] = info[name]
+    return obs, outcomes, time.perf_counter() - start
+
+
+def collect_replay_from_env(env: gym.Env, seeds: Sequence[int], progress: Callable[[int], None] | None = None) -> tuple[ReplayData, float]:
+    """Record the episodes with reset seeds ``seeds`` from ``env`` (every view evaluated).
+
+    Returns the data (empty card) and the seconds spent evaluating views.
+    """
+    if not isinstance(env.action_space, spaces.Discrete):
+        raise ValueError(f"replay needs a Discrete action space, got {env.action_space}")
+    if not hasattr(env.unwrapped, "evaluate_view"):
+        raise TypeError("replay needs an env with evaluate_view() (ViewpointGrasp-v0)")
+    observations: dict[str, list[NDArray]] = {}
+    outcomes: dict[str, list[NDArray]] = {name: [] for name in OUTCOME_FIELDS}
+    seconds = 0.0
+    for seed in seeds:
+        obs, out, took = _episode_outcomes(env, seed)
+        seconds += took
+        for key, value in obs.items():
+            observations.setdefault(key, []).append(value)
+        for name, value in out.items():
+            outcomes[name].append(value)
+        if progress is not None:
+            progress(1)
+    data = ReplayData(
+        observations={k: np.stack(v) for k, v in observations.items()},
+        outcomes={k: np.stack(v) for k, v in outcomes.items()},
+        episode_seeds=np.asarray(list(seeds), dtype=np.int64),
+    )
+    return data, seconds
+
+
+def _collect_chunk(env_id: str, env_kwargs: dict[str, Any], seeds: list[int]) -> tuple[ReplayData, float]:
+    """Worker: build one env, record ``seeds``, close it."""
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    import torch  # noqa: PLC0415 - the detector's classifier runs torch; one thread per worker
+
+    torch.set_num_threads(1)
+    import vpenv  # noqa: F401, PLC0415 - registers the env ids in a spawned process
+
+    env = gym.make(env_id, **env_kwargs)
+    try:
+        return collect_replay_from_env(env, seeds)
+    finally:
+        env.close()
+
+
+def collect_replay(
+    env_kwargs: dict[str, Any] | None = None,
+    episodes: int = 200,
+    seed: int = 0,
+    workers: int = 1,
+    env_id: str = "ViewpointGrasp-v0",
+    chunk_size: int = 10,
+    show_progress: bool = True,
+) -> ReplayData:
+    """Record ``episodes`` live episodes of ``env_id`` on its *training* split.
+
+    Episode ``i`` is reset with seed ``seed + i``, so the result does not depend on ``workers``.
+
+    Raises:
+        ValueError: if ``env_kwargs`` asks for any split other than ``"train"`` (the replay must
+            never see test objects), or for non-positive ``episodes``/``workers``.
+    """
+    env_kwargs = dict(env_kwargs or {})
+    split = env_kwargs.setdefault("split", "train")
+    if split != "train":
+        raise ValueError(f"a replay is built from training objects only, got split={split!r}")
+    if env_kwargs.get("action_type", "discrete") != "discrete":
+        raise ValueError("a replay needs action_type='discrete'")
+    if episodes < 1 or workers < 1 or chunk_size < 1:
+        raise ValueError(f"episodes, workers and chunk_size must be >= 1, got {episodes}, {workers}, {chunk_size}")
+    seeds = [seed + i for i in range(episodes)]
+    chunks = [seeds[i : i + chunk_size] for i in range(0, episodes, chunk_size)]
+    start = time.perf_counter()
+    from tqdm.auto import tqdm  # noqa: PLC0415
+
+    bar = tqdm(total=episodes, desc="replay episodes", unit="ep", disable=not show_progress)
+    results: list[tuple[ReplayData, float]] = []
+    if workers == 1:
+        env = gym.make(env_id, **env_kwargs)
+        try:
+            for chunk in chunks:
+                results.append(collect_replay_from_env(env, chunk, progress=bar.update))
+        finally:
+            env.close()
+    else:
+        ctx = multiprocessing.get_context("spawn")
+        with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
+            futures = [pool.submit(_collect_chunk, env_id, env_kwargs, chunk) for chunk in chunks]
+            for future, chunk in zip(futures, chunks):
+                results.append(future.result())
+                bar.update(len(chunk))
+    bar.close()
+    wall = time.perf_counter() - start
+    data = ReplayData.concatenate([r[0] for r in results])
+    view_seconds = sum(r[1] for r in results)
+    data.card = {
+        "kind": "vpenv replay (DESIGN.md 8b): live episodes with every view's outcome",
+        "env_id": env_id,
+        "env_kwargs": env_kwargs,
+        "split": "train",
+        "episodes": episodes,
+        "seed": seed,
+        "episode_seeds": f"{seed}..{seed + episodes - 1}",
+        "workers": workers,
+        "wall_time_s": round(wall, 2),
+        "ms_per_view_evaluation": round(1000.0 * view_seconds / (episodes * data.num_views), 2),
+        "vpenv_version": __version__,
+        "created_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+        "summary": data.summary(),
+    }
+    return data
+
+
+def replay_env_kwargs(data: ReplayData, split: str = "test") -> dict[str, Any]:
+    """Live-env kwargs matching a replay's (same spaces and detector), on ``split``."""
+    kwargs = dict(data.card.get("env_kwargs", {}))
+    kwargs["split"] = split
+    return kwargs
+
+
+def steps_per_second(env: gym.Env, steps: int = 1000, seed: int = 0) -> float:
+    """Raw reset+step throughput of a one-step env with uniformly random feasible actions."""
+    rng = np.random.default_rng(seed)
+    env.reset(seed=seed)
+    start = time.perf_counter()
+    for i in range(steps):
+        if i:
+            env.reset()
+        mask = env.unwrapped.action_masks()
+        env.step(int(rng.choice(np.flatnonzero(mask))) if mask.any() else 0)
+    return steps / max(time.perf_counter() - start, 1e-9)
+
+
+__all__ = [
+    "OUTCOME_FIELDS",
+    "ReplayData",
+    "ReplayViewpointEnv",
+    "collect_replay",
+    "collect_replay_from_env",
+    "make_synthetic_replay",
+    "replay_env_kwargs",
+    "steps_per_second",
+]
