@@ -53,6 +53,15 @@ class SmartPolicy(BaseViewpointPolicy):
         self.maps = maps
         self.map_name = map_name
 
+    @classmethod
+    def from_env(cls, env, arg: str | None = None) -> "SmartPolicy":
+        """Policy for ``env`` (used by :func:`policies.make_policy`).
+
+        ``arg`` (the text after ``smart:``) is a comma-separated list of map files, each used for
+        the category recorded in it; without it the shipped maps of the env's sampler are used.
+        """
+        return cls(env.action_space, maps=_maps_from_arg(arg), **_variant_kwargs(cls, env))
+
     def category(self, obs: dict[str, NDArray]) -> str:
         """The object category named by the observation's one-hot ``category``."""
         one_hot = np.asarray(obs["category"]).reshape(-1)
@@ -70,6 +79,29 @@ class SmartPolicy(BaseViewpointPolicy):
         idx = feasible_indices(obs)
         values = self.view_values(obs)[idx]
         return int(idx[int(np.argmax(values))])
+
+
+def _variant_kwargs(cls: type, env) -> dict:
+    kwargs = getattr(getattr(env, "unwrapped", env), "kwargs", {}) or {}
+    return {"sampler": kwargs.get("sampler", "curvature")}
+
+
+def _maps_from_arg(arg: str | None) -> dict[str, ViewpointMaps] | None:
+    """``"a.npz,b.npz"`` -> {category: maps}; ``None`` -> ``None`` (the shipped maps)."""
+    if arg is None:
+        return None
+    maps: dict[str, ViewpointMaps] = {}
+    for path in (p.strip() for p in arg.split(",") if p.strip()):
+        vm = ViewpointMaps.load(path)
+        category = vm.info.get("category")
+        if category not in CATEGORIES:
+            raise ValueError(f"map file {path} records no single object category (got {category!r})")
+        if category in maps:
+            raise ValueError(f"two map files given for the category {category!r}")
+        maps[category] = vm
+    if "box" not in maps:
+        maps["box"] = next(iter(maps.values()))
+    return maps
 
 
 class AccuracyMapPolicy(SmartPolicy):

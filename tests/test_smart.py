@@ -98,3 +98,23 @@ def test_bad_arguments():
     with pytest.raises(ValueError, match="no feasible view"):
         policy.act(obs)
     assert set(MAP_NAMES) == set(vm.maps)
+
+
+def test_make_policy_builds_smart_from_map_files(tmp_path):
+    from types import SimpleNamespace
+
+    from policies import make_policy
+
+    box, cyl = _peaked_maps(1.0, 0.3), _peaked_maps(-2.0, -0.2)
+    box.info["category"], cyl.info["category"] = "box", "cylinder"
+    paths = [box.save(tmp_path / "b.npz"), cyl.save(tmp_path / "c.npz")]
+    env = SimpleNamespace(action_space=spaces.Discrete(64), kwargs={"sampler": "curvature"})
+    env.unwrapped = env
+    smart = make_policy(f"smart:{paths[0]},{paths[1]}", env)
+    acc = make_policy(f"accuracy-map:{paths[0]}", env)
+    assert isinstance(smart, SmartPolicy) and type(acc) is AccuracyMapPolicy
+    assert acc.map_name == "accuracy" and smart.map_name == "tp_minus_fp"
+    obs, local = _obs(np.random.default_rng(4), k=64, category="cylinder")
+    assert smart.act(obs) == int(np.argmax(local @ geometry.angles_to_direction(-2.0, -0.2)))
+    with pytest.raises(ValueError, match="two map files"):
+        make_policy(f"smart:{paths[0]},{paths[0]}", env)

@@ -188,7 +188,9 @@ class ObjectCollector:
             for v, (gi, dist) in enumerate(zip(view_index, distances)):
                 position = centre + dist * self.grid[gi]
                 image = self.camera.render(scene, position, centre, rng)
-                cloud = image.to_point_cloud()
+                cloud, pixels = image.to_point_cloud(return_index=True)
+                if image.segmentation is not None and len(cloud):  # the object's pixels only, as the env
+                    cloud = cloud.subset(image.segmentation.reshape(-1)[pixels] == placed.body_id)
                 detection = self.detector.detect(cloud, rng, centre, radius, keep=on_object, ground_truth=ground_truth)
                 grasps = detection.candidates
                 if len(grasps):
