@@ -172,7 +172,7 @@ def train_classifier(
             loss = loss_fn(net(x), y)
             loss.backward()
             optimiser.step()
-            total += float(loss) * len(batch)
+            total += loss.item() * len(batch)
             count += len(batch)
         net.eval()
         val = evaluate_classifier(classifier, images15, labels, val_idx)

@@ -1,0 +1,45 @@
+import numpy as np
+import pytest
+
+from vpenv.grasp.dataset import balance
+from vpenv.grasp.training import binary_metrics, split_objects
+
+
+def test_binary_metrics_known_answers():
+    labels = np.array([True, True, False, False])
+    m = binary_metrics(np.array([2.0, 1.0, -1.0, -2.0]), labels)
+    assert m["accuracy"] == 1.0 and m["precision"] == 1.0 and m["recall"] == 1.0 and m["roc_auc"] == 1.0
+    m = binary_metrics(np.array([-2.0, -1.0, 1.0, 2.0]), labels)
+    assert m["accuracy"] == 0.0 and m["roc_auc"] == 0.0 and m["tp"] == 0 and m["fp"] == 2
+    m = binary_metrics(np.array([0.5, -0.5, 0.5, -0.5]), labels)
+    assert m["accuracy"] == 0.5 and m["precision"] == 0.5 and m["recall"] == 0.5 and m["roc_auc"] == 0.5
+    m = binary_metrics(np.zeros(4), labels)
+    assert m["roc_auc"] == 0.5 and np.isnan(m["precision"]) and m["recall"] == 0.0
+    assert (m["tp"], m["fp"], m["tn"], m["fn"]) == (0, 0, 2, 2)
+
+
+def test_balance_equalises_classes_per_group():
+    rng = np.random.default_rng(0)
+    labels = np.array([True] * 10 + [False] * 3 + [True] * 2 + [False] * 7)
+    groups = np.array([0] * 13 + [1] * 9)
+    keep = balance(labels, groups, rng)
+    for g, n in ((0, 3), (1, 2)):
+        sel = keep[groups[keep] == g]
+        assert labels[sel].sum() == n and (~labels[sel]).sum() == n
+    assert len(np.unique(keep)) == len(keep)
+
+
+def test_validation_split_holds_out_whole_training_objects():
+    n = 400
+    rng = np.random.default_rng(1)
+    data = {
+        "split": np.r_[np.zeros(300, np.int8), np.ones(100, np.int8)],
+        "object_index": np.r_[rng.integers(0, 20, 300), rng.integers(20, 25, 100)].astype(np.int32),
+    }
+    train, val, test = split_objects(data, 0.2, seed=0)
+    assert len(train) + len(val) + len(test) == n
+    assert not set(data["object_index"][train]) & set(data["object_index"][val])
+    assert set(data["object_index"][test]) <= set(range(20, 25))
+    assert len(set(data["object_index"][val])) == 4
+    with pytest.raises(ValueError, match="at least 2 training objects"):
+        split_objects({"split": np.zeros(3, np.int8), "object_index": np.zeros(3, np.int32)}, 0.2, 0)

@@ -1,0 +1,109 @@
+import json
+
+import numpy as np
+import pytest
+
+import argparse
+
+from vpenv.commands import detector as detector_command
+
+
+def main(argv):
+    """Run ``vpenv detector ...`` through the command module alone."""
+    parser = argparse.ArgumentParser()
+    sub = parser.add_subparsers(dest="command")
+    detector_command.add_arguments(sub.add_parser("detector"))
+    return detector_command.run(parser.parse_args(argv))
+from vpenv.grasp.classifier import GraspClassifier
+from vpenv.grasp.dataset import ARRAY_KEYS, GenerationConfig, generate_dataset, load_dataset, save_dataset
+
+TINY = dict(objects="boxes", max_per_set=2, views_per_object=2, width=160, height=120, num_samples=40, max_per_class=6, seed=0)
+
+
+@pytest.fixture(scope="module")
+def tiny_dataset(tmp_path_factory):
+    data = generate_dataset(GenerationConfig(**TINY), workers=1, progress=False)
+    path = save_dataset(tmp_path_factory.mktemp("data") / "tiny.npz", data)
+    return data, path
+
+
+def test_generated_arrays_are_consistent_and_balanced(tiny_dataset):
+    data, _ = tiny_dataset
+    n = len(data["labels"])
+    assert n > 0
+    assert data["images"].shape == (n, 15, 60, 60) and data["images"].dtype == np.uint8
+    for key in ("object_index", "view_index", "split", "widths"):
+        assert len(data[key]) == n
+    for code in (0, 1):
+        labels = data["labels"][data["split"] == code]
+        assert labels.sum() == (~labels).sum()
+    # Examples of each split come only from objects of that split.
+    names = data["object_names"]
+    splits = data["object_splits"]
+    assert len(names) == 4 and sorted(set(splits)) == ["test", "train"]
+    assert np.all(splits[data["object_index"]] == np.where(data["split"] == 0, "train", "test"))
+    assert data["images"].max() > 0
+    info = json.loads(str(data["config"]))
+    assert info["generation"]["views_per_object"] == 2
+    assert info["summary"]["train"]["positives"] == int(data["labels"][data["split"] == 0].sum())
+
+
+def test_dataset_round_trip_without_pickle(tiny_dataset):
+    data, path = tiny_dataset
+    with np.load(path, allow_pickle=False) as npz:
+        assert set(npz.files) == set(ARRAY_KEYS)
+    loaded = load_dataset(path)
+    np.testing.assert_array_equal(loaded["images"], data["images"])
+    np.testing.assert_array_equal(loaded["labels"], data["labels"])
+    assert list(loaded["object_names"]) == list(data["object_names"])
+
+
+def test_generation_is_reproducible_from_the_seed(tiny_dataset):
+    data, _ = tiny_dataset
+    config = GenerationConfig(**{**TINY, "max_per_set": 1, "views_per_object": 1})
+    a = generate_dataset(config, workers=1, progress=False)
+    b = generate_dataset(config, workers=1, progress=False)
+    np.testing.assert_array_equal(a["labels"], b["labels"])
+    np.testing.assert_array_equal(a["images"], b["images"])
+
+
+def test_bad_dataset_files_raise(tmp_path):
+    with pytest.raises(ValueError, match="not found"):
+        load_dataset(tmp_path / "none.npz")
+    np.savez(tmp_path / "other.npz", x=np.zeros(3))
+    with pytest.raises(ValueError, match="not a vpenv detector dataset"):
+        load_dataset(tmp_path / "other.npz")
+
+
+def test_generate_train_eval_end_to_end(tiny_dataset, tmp_path):
+    _, path = tiny_dataset
+    out = tmp_path / "assets"
+    assert main(["detector", "train", "--data", str(path), "--channels", "3", "--epochs", "1", "--batch-size", "8",
+                 "--val-fraction", "0.5", "--out", str(out), "--no-progress"]) == 0
+    weights = out / "classifier_3ch.pt"
+    clf = GraspClassifier.load(weights, channels=3)
+    assert clf.channels == 3
+    card = json.loads((out / "classifier.json").read_text())
+    assert card["variants"]["3"]["train_examples"] > 0
+    assert "| 3 |" in (out / "classifier.md").read_text()
+    report = tmp_path / "eval.json"
+    assert main(["detector", "eval", "--data", str(path), "--weights", str(out), "--channels", "3", "--json", str(report)]) == 0
+    metrics = json.loads(report.read_text())["variants"]["3"]
+    assert metrics["n"] == metrics["tp"] + metrics["fp"] + metrics["tn"] + metrics["fn"] > 0
+    assert 0.0 <= metrics["accuracy"] <= 1.0
+    assert metrics["test_objects"] >= 1
+
+
+def test_generate_command_writes_npz(tmp_path):
+    out = tmp_path / "d.npz"
+    assert main(["detector", "generate", "--out", str(out), "--objects", "boxes", "--max-per-set", "1",
+                 "--views-per-object", "1", "--image-size", "160x120", "--num-samples", "30", "--no-progress"]) == 0
+    data = load_dataset(out)
+    assert "vpenv detector generate" in json.loads(str(data["config"]))["command"]
+
+
+def test_config_validation():
+    with pytest.raises(ValueError, match="min_distance"):
+        GenerationConfig(min_distance=0.1)
+    with pytest.raises(ValueError, match="views_per_object"):
+        GenerationConfig(views_per_object=0)
