@@ -15,7 +15,7 @@ class CameraIntrinsics:
 
     Pixel ``(row v, column u)`` has its centre at image coordinates ``(u, v)``; the principal
     point is the image centre ``((W - 1) / 2, (H - 1) / 2)``. With ``fov_x_deg=None`` pixels are
-    square (640x480 at 55 deg vertical gives 69.4 deg horizontal; the SR300's datasheet says about
+    square (640x480 at 55 deg vertical gives 69.5 deg horizontal; the SR300's datasheet says about
     71.5 x 55, which ``fov_x_deg=71.5`` reproduces with slightly non-square pixels).
 
     Attributes:

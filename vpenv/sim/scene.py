@@ -275,6 +275,19 @@ class Scene:
         if collision not in COLLISION_MODES:
             raise ValueError(f"collision must be one of {COLLISION_MODES}, got {collision!r}")
         pose = resting_pose(model, rng, position_xy=position_xy, yaw=yaw, xy_range=xy_range, stable_pose=stable_pose)
+        return self.add_object_at_pose(model, pose, collision=collision)
+
+    def add_object_at_pose(self, model: ObjectModel, pose: ArrayLike, collision: str = "parts") -> PlacedObject:
+        """Put ``model`` at an exact object-to-world ``pose`` (4x4) as a static body; no resting check."""
+        if not isinstance(model, ObjectModel):
+            raise TypeError(f"model must be an ObjectModel, got {type(model).__name__}")
+        if collision not in COLLISION_MODES:
+            raise ValueError(f"collision must be one of {COLLISION_MODES}, got {collision!r}")
+        pose = np.asarray(pose, dtype=np.float64).reshape(4, 4)
+        rot = pose[:3, :3]
+        if not (np.allclose(rot.T @ rot, np.eye(3), atol=1e-6) and np.linalg.det(rot) > 0 and np.allclose(pose[3], [0, 0, 0, 1])):
+            raise ValueError("pose must be a rigid transform (rotation + translation)")
+        pose = pose.copy()
         col, vis = self._shapes(model, collision)
         quat = Rotation.from_matrix(pose[:3, :3]).as_quat()  # x, y, z, w as PyBullet wants
         body = self.client.createMultiBody(
