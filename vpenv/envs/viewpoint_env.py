@@ -401,15 +401,16 @@ class ViewpointGraspEnv(gym.Env):
 
     def close(self) -> None:
         """Release the PyBullet connection and any figure; safe to call more than once."""
-        scene, self._scene = self._scene, None
+        scene, self._scene = getattr(self, "_scene", None), None
         if scene is not None:
             scene.close()
-        if self._figure is not None:
+        figure, self._figure = getattr(self, "_figure", None), None
+        if figure is not None:
             import matplotlib.pyplot as plt
 
-            plt.close(self._figure)
-            self._figure = None
-        self._gt_cache.clear() if hasattr(self, "_gt_cache") else None
+            plt.close(figure)
+        if hasattr(self, "_gt_cache"):
+            self._gt_cache.clear()
         self._closed = True
 
     def __del__(self) -> None:
@@ -479,10 +480,12 @@ class ViewpointGraspEnv(gym.Env):
     def _ground_truth_target(self, placed, rng: np.random.Generator, tries: int = 5):
         gt = self._ground_truth_for(placed)
         surface = gt.surface_cloud()
-        if surface.is_empty:
+        # grasp centres below half the hand's height would put a finger into the table
+        above = np.flatnonzero(surface.points[:, 2] > self.hand.hand_height / 2.0)
+        if above.size == 0:
             return None
         for _ in range(tries):
-            centre = surface.points[int(rng.integers(len(surface)))]
+            centre = surface.points[int(above[int(rng.integers(above.size))])]
             candidates = self.target_sampler.sample(surface, rng, centre=centre, radius=self.roi_radius)
             if len(candidates) == 0:
                 continue
