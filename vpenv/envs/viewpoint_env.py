@@ -35,11 +35,11 @@ from numpy.typing import NDArray
 
 from vpenv import geometry
 from vpenv.envs import views as views_mod
+from vpenv.envs.perception import roi_cloud
 from vpenv.envs.observation import CATEGORIES, build_observation, depth_to_uint8, make_observation_space
 from vpenv.envs.rendering import BLUE, GREEN, GREY, RED, YELLOW, ObserverCamera, draw_points, draw_segments, frustum_segments, hand_segments
 from vpenv.grasp.grasps import GraspSet
 from vpenv.grasp.hand import HandGeometry
-from vpenv.pointcloud import PointCloud
 
 TARGET_MODES = ("ground_truth", "first_view")
 ACTION_TYPES = ("discrete", "continuous")
@@ -495,14 +495,16 @@ class ViewpointGraspEnv(gym.Env):
                 return candidates.poses[int(rng.choice(true_index))], True, None, None
         return None
 
-    def _object_view_cloud(self, placed, position: NDArray, target: NDArray, rng: np.random.Generator):
-        """The depth image and the cloud of the object's pixels (table and background dropped)."""
-        image = self.camera.render(self.scene, position, target, rng=rng)
-        cloud, index = image.to_point_cloud(return_index=True)
-        if image.segmentation is not None and len(cloud):
-            on_object = image.segmentation.reshape(-1)[index] == placed.body_id
-            cloud = cloud.subset(on_object)
-        return image, cloud
+    def _visible_object_point(self, image, placed, rng: np.random.Generator) -> NDArray[np.float64] | None:
+        """A random world point of the object seen in ``image`` (``None`` if it is not seen)."""
+        seen = np.isfinite(image.depth)
+        if image.segmentation is not None:
+            seen &= image.segmentation == placed.body_id
+        pixels = np.flatnonzero(seen)
+        if pixels.size == 0:
+            return None
+        pixel = int(pixels[int(rng.integers(pixels.size))])
+        return image.points_world().reshape(-1, 3)[pixel]
 
     def _first_view_target(self, placed, rng: np.random.Generator, tries: int = 3):
         mesh = placed.mesh_world
@@ -510,10 +512,11 @@ class ViewpointGraspEnv(gym.Env):
         for _ in range(tries):
             index = int(rng.choice(np.flatnonzero(self.views.feasible(look))))
             position = look + self.views.standoff * self.views.directions[index]
-            image, cloud = self._object_view_cloud(placed, position, look, rng)
-            if cloud.is_empty:
+            image = self.camera.render(self.scene, position, look, rng=rng)
+            centre = self._visible_object_point(image, placed, rng)
+            if centre is None:
                 continue
-            centre = cloud.points[int(rng.integers(len(cloud)))]
+            cloud = roi_cloud(image, centre, self.roi_radius, placed.body_id)
             detection = self.detector.detect(cloud, rng, centre=centre, radius=self.roi_radius)
             ranked = detection.ranked()
             if len(ranked):
@@ -584,10 +587,7 @@ class ViewpointGraspEnv(gym.Env):
         image = self.camera.render(self.scene, position, centre, rng=rng)
         t_render = _ms(t0)
         t0 = time.perf_counter()
-        cloud, index = image.to_point_cloud(return_index=True)
-        if image.segmentation is not None and len(cloud):
-            cloud = cloud.subset(image.segmentation.reshape(-1)[index] == self._placed.body_id)
-        near = cloud.crop_ball(centre, self.roi_radius) if len(cloud) else cloud
+        near = roi_cloud(image, centre, self.roi_radius, self._placed.body_id)
         t_cloud = _ms(t0)
         timings = {"render": t_render, "point_cloud": t_cloud}
         if near.is_empty:
