@@ -3,6 +3,12 @@
 from __future__ import annotations
 
 import gc
+import importlib.util
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
 import pybullet
@@ -10,7 +16,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from vpenv.objects import load_object_set
-from vpenv.sim import CameraIntrinsics, DepthCamera, Scene
+from vpenv.sim import Scene
 
 
 @pytest.fixture(scope="module")
@@ -159,46 +165,29 @@ def test_deleting_an_open_scene_disconnects():
     assert pybullet.getConnectionInfo(physicsClientId=cid)["isConnected"] == 0
 
 
-def _rss_mb() -> float:
-    with open("/proc/self/statm") as f:
-        pages = int(f.read().split()[1])
-    import os
-
-    return pages * os.sysconf("SC_PAGE_SIZE") / 2**20
-
-
-def scene_cycles(cycles: int, models, seed: int = 0) -> tuple[list[int], float]:
-    """Create / fill / render / reset / close ``cycles`` scenes; returns the ids and RSS growth (MB)."""
-    camera = DepthCamera(CameraIntrinsics(80, 60))
-    rng = np.random.default_rng(seed)
-    ids: list[int] = []
-    start = 0.0
-    for cycle in range(cycles):
-        if cycle == min(5, cycles - 1):  # after warm-up (allocator pools, caches)
-            gc.collect()
-            start = _rss_mb()
-        scene = Scene()
-        ids.append(scene.connection_id)
-        model = models[cycle % len(models)]
-        placed = scene.add_object(model, rng)
-        camera.render(scene, placed.mesh_world.centroid + [0.25, 0.1, 0.25], placed.mesh_world.centroid)
-        scene.clear()
-        scene.add_object(model, rng)
-        scene.close()
-    gc.collect()
-    return ids, _rss_mb() - start
+def _soak_module():
+    path = Path(__file__).resolve().parents[1] / "scripts" / "soak_scene.py"
+    spec = importlib.util.spec_from_file_location("soak_scene", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
 
 
-@pytest.mark.skipif(not __import__("os").path.exists("/proc/self/statm"), reason="needs /proc for RSS")
-def test_create_reset_close_cycles_leak_nothing_fast(boxes, cylinders):
-    ids, growth = scene_cycles(30, boxes[:3] + cylinders[:3])
-    assert not any(pybullet.getConnectionInfo(physicsClientId=cid)["isConnected"] for cid in set(ids))
-    assert growth < 50.0
+needs_proc = pytest.mark.skipif(not os.path.exists("/proc/self/statm"), reason="needs /proc for RSS")
+
+
+@needs_proc
+def test_create_reset_close_cycles_leak_nothing_fast():
+    result = _soak_module().run_cycles(30)
+    assert result["open_connections"] == []
+    assert result["rss_growth_mb"] < 50.0
 
 
 @pytest.mark.slow
-@pytest.mark.skipif(not __import__("os").path.exists("/proc/self/statm"), reason="needs /proc for RSS")
-def test_create_reset_close_cycles_leak_nothing_200(boxes, cylinders):
-    ids, growth = scene_cycles(200, boxes[:10] + cylinders[:10])
-    assert not any(pybullet.getConnectionInfo(physicsClientId=cid)["isConnected"] for cid in set(ids))
-    assert growth < 50.0
+@needs_proc
+def test_create_reset_close_cycles_leak_nothing_200():
+    script = Path(__file__).resolve().parents[1] / "scripts" / "soak_scene.py"
+    out = subprocess.run([sys.executable, str(script), "--cycles", "200"], capture_output=True, text=True, timeout=600)
+    result = json.loads(out.stdout.strip().splitlines()[-1])
+    assert out.returncode == 0, result
+    assert result["cycles"] == 200 and result["open_connections"] == [] and result["rss_growth_mb"] < 50.0

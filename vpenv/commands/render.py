@@ -48,8 +48,7 @@ def _figure(depth_image, cloud, title: str, out: Path, crop_radius: float) -> No
 
     fig = plt.figure(figsize=(11, 4.6))
     ax = fig.add_subplot(1, 2, 1)
-    cmap = plt.get_cmap("viridis").copy()
-    cmap.set_bad("0.85")
+    cmap = plt.get_cmap("viridis").with_extremes(bad="0.85")
     shown = ax.imshow(np.ma.masked_invalid(depth_image.depth), cmap=cmap)
     ax.set_title("depth (m); grey = no reading")
     ax.set_xticks([])
