@@ -1,0 +1,154 @@
+"""Point-cloud preprocessing for the candidate sampler: voxel grid, normals, local frames.
+
+All functions are vectorised over points (scipy's cKDTree builds the neighbourhoods, sparse
+matrix products sum over them); none loops over points in Python.
+
+Local frames follow GPD (ten Pas et al., IJRR 2017): at a sample point, ``M = sum(n n^T)``
+over the normals within a radius; the eigenvector of the largest eigenvalue is the surface
+normal (signed like the mean normal), that of the smallest the *curvature axis* (the direction
+of least normal change, e.g. a cylinder's axis), and ``binormal = curvature_axis x normal``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from scipy import sparse
+from scipy.spatial import cKDTree
+
+FloatArray = NDArray[np.float64]
+
+
+@dataclass
+class LocalFrames:
+    """Local reference frames at ``S`` sample points (rows are unit vectors)."""
+
+    samples: FloatArray  # (S, 3) sample positions
+    normals: FloatArray  # (S, 3) surface normals, signed like the mean input normal
+    binormals: FloatArray  # (S, 3) curvature_axis x normal
+    curvature_axes: FloatArray  # (S, 3) axis of least normal variation
+
+    def __len__(self) -> int:
+        return len(self.samples)
+
+    def hand_base_rotations(self) -> FloatArray:
+        """``(S, 3, 3)`` GPD base hand frames: columns ``(-normal, binormal, -curvature_axis)``."""
+        return np.stack([-self.normals, self.binormals, -self.curvature_axes], axis=2)
+
+
+def _radius_adjacency(query: FloatArray, points: FloatArray, radius: float, tree: cKDTree | None = None) -> sparse.csr_matrix:
+    """``(len(query), len(points))`` 0/1 sparse matrix of pairs closer than ``radius``."""
+    tree = cKDTree(points) if tree is None else tree
+    pairs = cKDTree(query).sparse_distance_matrix(tree, radius, output_type="ndarray")
+    data = np.ones(len(pairs), dtype=np.float64)
+    return sparse.csr_matrix((data, (pairs["i"], pairs["j"])), shape=(len(query), len(points)))
+
+
+def voxelize(
+    points: ArrayLike, normals: ArrayLike | None, voxel_size: float
+) -> tuple[FloatArray, FloatArray | None]:
+    """Voxel-grid downsampling: one point per occupied voxel (the centroid of its points).
+
+    Normals, when given, are averaged per voxel and renormalised; voxels whose normals cancel
+    (a surface thinner than a voxel seen from both sides) are dropped.
+    """
+    points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    if voxel_size <= 0 or len(points) == 0:
+        return points, None if normals is None else np.asarray(normals, dtype=np.float64).reshape(-1, 3)
+    keys = np.floor(points / voxel_size).astype(np.int64)
+    keys -= keys.min(axis=0)
+    dims = keys.max(axis=0) + 1
+    flat = (keys[:, 0] * dims[1] + keys[:, 1]) * dims[2] + keys[:, 2]
+    _, inverse, counts = np.unique(flat, return_inverse=True, return_counts=True)
+    n_vox = len(counts)
+    out = np.empty((n_vox, 3))
+    for d in range(3):
+        out[:, d] = np.bincount(inverse, weights=points[:, d], minlength=n_vox) / counts
+    if normals is None:
+        return out, None
+    normals = np.asarray(normals, dtype=np.float64).reshape(-1, 3)
+    avg = np.empty((n_vox, 3))
+    for d in range(3):
+        avg[:, d] = np.bincount(inverse, weights=normals[:, d], minlength=n_vox)
+    norm = np.linalg.norm(avg, axis=1)
+    keep = norm > 1e-6 * counts
+    return out[keep], avg[keep] / norm[keep, None]
+
+
+def estimate_normals(
+    points: ArrayLike, radius: float, viewpoint: ArrayLike, tree: cKDTree | None = None
+) -> FloatArray:
+    """Surface normals by PCA over neighbours within ``radius``, flipped to face ``viewpoint``.
+
+    A point with fewer than three neighbours gets the unit vector towards the viewpoint.
+    """
+    points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    viewpoint = np.asarray(viewpoint, dtype=np.float64).reshape(3)
+    if len(points) == 0:
+        return np.zeros((0, 3))
+    adj = _radius_adjacency(points, points, radius, tree)
+    count = np.asarray(adj.sum(axis=1)).ravel()
+    mean = (adj @ points) / count[:, None]
+    outer = (points[:, :, None] * points[:, None, :]).reshape(-1, 9)
+    cov = (adj @ outer).reshape(-1, 3, 3) / count[:, None, None] - mean[:, :, None] * mean[:, None, :]
+    _, vecs = np.linalg.eigh(cov)
+    normals = vecs[:, :, 0]
+    to_view = viewpoint - points
+    dist = np.linalg.norm(to_view, axis=1, keepdims=True)
+    to_view = np.divide(to_view, dist, out=np.tile([0.0, 0.0, 1.0], (len(points), 1)), where=dist > 0)
+    degenerate = count < 3
+    normals[degenerate] = to_view[degenerate]
+    flip = np.einsum("ij,ij->i", normals, to_view) < 0
+    normals[flip] *= -1.0
+    return normals
+
+
+def compute_local_frames(
+    points: ArrayLike,
+    normals: ArrayLike,
+    samples: ArrayLike,
+    radius: float = 0.01,
+    tree: cKDTree | None = None,
+) -> LocalFrames:
+    """GPD local frames at ``samples`` from the ``normals`` of ``points`` within ``radius``.
+
+    Args:
+        points: ``(N, 3)`` cloud points.
+        normals: ``(N, 3)`` unit normals of those points (consistently oriented).
+        samples: ``(S, 3)`` positions at which to estimate frames (usually cloud points).
+        radius: neighbourhood radius (GPD's ``nn_radius``, 1 cm).
+        tree: optional prebuilt ``cKDTree(points)``.
+
+    A sample with no neighbour gets an arbitrary right-handed frame around ``+z``.
+    """
+    points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    normals = np.asarray(normals, dtype=np.float64).reshape(-1, 3)
+    samples = np.asarray(samples, dtype=np.float64).reshape(-1, 3)
+    if len(normals) != len(points):
+        raise ValueError(f"{len(normals)} normals for {len(points)} points")
+    if radius <= 0:
+        raise ValueError(f"radius must be positive, got {radius}")
+    n_s = len(samples)
+    if n_s == 0:
+        return LocalFrames(samples, np.zeros((0, 3)), np.zeros((0, 3)), np.zeros((0, 3)))
+    if len(points) == 0:
+        normal = np.tile([0.0, 0.0, 1.0], (n_s, 1))
+        axis = np.tile([1.0, 0.0, 0.0], (n_s, 1))
+        return LocalFrames(samples, normal, np.cross(axis, normal), axis)
+    adj = _radius_adjacency(samples, points, radius, tree)
+    outer = (normals[:, :, None] * normals[:, None, :]).reshape(-1, 9)
+    m = (adj @ outer).reshape(n_s, 3, 3)
+    mean_normal = adj @ normals
+    vals, vecs = np.linalg.eigh(m)
+    normal = vecs[:, :, 2]
+    curvature_axis = vecs[:, :, 0]
+    flip = np.einsum("ij,ij->i", normal, mean_normal) < 0
+    normal[flip] *= -1.0
+    isolated = vals[:, 2] <= 0
+    if np.any(isolated):
+        normal[isolated] = (0.0, 0.0, 1.0)
+        curvature_axis[isolated] = (1.0, 0.0, 0.0)
+    binormal = np.cross(curvature_axis, normal)
+    return LocalFrames(samples, normal, binormal, curvature_axis)

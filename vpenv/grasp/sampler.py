@@ -1,0 +1,389 @@
+"""GPD-style grasp candidate sampler (ten Pas et al., IJRR 2017; DESIGN.md section 6).
+
+Pipeline: crop (ball), voxel grid, normals (the cloud's own, or PCA flipped to the camera),
+uniform samples, local frames from the normals' covariance, then the hand search: at every
+sample the hand is rotated about the chosen hand axis, finger placements are checked against
+the points, the middle free placement is pushed forward as far as it stays free, and it is kept
+when its closing region holds points no wider than the hand's aperture.
+
+The hand search is vectorised over (sample, neighbour) pairs: the neighbours of every sample
+are gathered once (points within the search radius, and for the ``curvature`` axis already
+cropped to the hand's height since rotating about that axis leaves height unchanged), and each
+orientation is a handful of array passes with per-sample segment reductions. Python loops run
+only over orientations, finger-overlap offsets and chunks of samples.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from vpenv.geometry import make_pose
+from vpenv.grasp.grasps import GraspSet
+from vpenv.grasp.hand import HandGeometry
+from vpenv.grasp.local_frames import LocalFrames, compute_local_frames, estimate_normals, voxelize
+from vpenv.pointcloud import PointCloud
+
+FloatArray = NDArray[np.float64]
+
+HAND_AXES = ("curvature", "normal")
+
+
+@dataclass(frozen=True)
+class SamplerParams:
+    """Candidate-sampler settings (GPD defaults; DESIGN.md section 6).
+
+    Attributes:
+        voxel_size: voxel-grid cell (m); 0 disables voxelisation.
+        normal_radius: PCA radius for normals when the cloud has none (m).
+        nn_radius: radius of the normals used for each local frame (m).
+        num_samples: sample points drawn uniformly (without replacement) from the cloud.
+        num_orientations: hand rotations about the hand axis, evenly over [-90, 90) deg.
+        num_finger_placements: lateral hand offsets tried per orientation.
+        hand_axis: ``"curvature"`` (GPD: rotate about the curvature axis) or ``"normal"``
+            (the Kappler et al. variant: rotate about the surface normal / approach).
+        deepen_step: forward step when pushing the hand onto the object (m).
+        search_radius: neighbourhood of a sample checked for collisions (m); ``None`` uses
+            GPD's ``max(outer_diameter - finger_width, hand_depth, hand_height / 2)``.
+        max_pairs: cache budget: samples are processed in chunks of about this many
+            (neighbour, orientation) elements.
+    """
+
+    voxel_size: float = 0.003
+    normal_radius: float = 0.03
+    nn_radius: float = 0.01
+    num_samples: int = 200
+    num_orientations: int = 8
+    num_finger_placements: int = 10
+    hand_axis: str = "curvature"
+    deepen_step: float = 0.005
+    search_radius: float | None = None
+    max_pairs: int = 40_000
+
+    def __post_init__(self) -> None:
+        if self.hand_axis not in HAND_AXES:
+            raise ValueError(f"hand_axis must be one of {HAND_AXES}, got {self.hand_axis!r}")
+        if self.voxel_size < 0:
+            raise ValueError(f"voxel_size must be >= 0, got {self.voxel_size}")
+        for name in ("normal_radius", "nn_radius", "deepen_step"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"SamplerParams.{name} must be positive, got {getattr(self, name)}")
+        for name in ("num_samples", "num_orientations", "num_finger_placements", "max_pairs"):
+            value = getattr(self, name)
+            if not isinstance(value, (int, np.integer)) or value < 1:
+                raise ValueError(f"SamplerParams.{name} must be a positive integer, got {value!r}")
+        if self.search_radius is not None and not self.search_radius > 0:
+            raise ValueError(f"search_radius must be positive or None, got {self.search_radius}")
+
+
+@dataclass
+class SearchResult:
+    """Hand-search output: the grasps and, for each, its sample and orientation index."""
+
+    grasps: GraspSet
+    sample_index: NDArray[np.int64]
+    orientation_index: NDArray[np.int64]
+    frames: LocalFrames = field(repr=False)
+
+
+def _segment_min(values: FloatArray, starts: NDArray[np.int64], nonempty: NDArray[np.bool_]) -> FloatArray:
+    """Minimum of ``values`` over contiguous segments (``+inf`` for empty segments)."""
+    out = np.full(len(starts), np.inf, dtype=values.dtype)
+    if len(values):
+        out[nonempty] = np.minimum.reduceat(values, starts[nonempty])
+    return out
+
+
+def _segments(seg: NDArray[np.int64], n_seg: int) -> tuple[NDArray[np.int64], NDArray[np.bool_]]:
+    counts = np.bincount(seg, minlength=n_seg)
+    starts = np.cumsum(counts) - counts
+    return starts, counts > 0
+
+
+class CandidateSampler:
+    """Samples grasp candidates from a point cloud with GPD's geometric hand search."""
+
+    def __init__(self, hand: HandGeometry | None = None, params: SamplerParams | None = None) -> None:
+        self.hand = HandGeometry() if hand is None else hand
+        self.params = SamplerParams() if params is None else params
+        if not isinstance(self.hand, HandGeometry):
+            raise TypeError(f"hand must be a HandGeometry, got {type(self.hand).__name__}")
+        if not isinstance(self.params, SamplerParams):
+            raise TypeError(f"params must be SamplerParams, got {type(self.params).__name__}")
+        h, p = self.hand, self.params
+        n = p.num_finger_placements
+        # GPD's finger spacing: left fingers' outer edges and right fingers' inner edges.
+        spread = h.outer_diameter - h.finger_width
+        base = np.linspace(0.0, spread, n)
+        self._left_lo = base - spread  # left finger i spans (left_lo[i], left_lo[i] + fw)
+        self._right_lo = base  # right finger i spans (right_lo[i], right_lo[i] + fw)
+        self._step = spread / (n - 1) if n > 1 else spread + h.finger_width
+        self._n_sub = max(1, int(math.ceil(h.finger_width / self._step - 1e-9)))
+        self._radius = (
+            p.search_radius
+            if p.search_radius is not None
+            else max(h.outer_diameter - h.finger_width, h.hand_depth, h.hand_height / 2.0)
+        )
+        self._angles = np.linspace(-np.pi / 2.0, np.pi / 2.0, p.num_orientations + 1)[:-1]
+        self._k_max = int(math.floor((h.hand_depth - h.init_bite) / p.deepen_step + 1e-9))
+
+    @property
+    def search_radius(self) -> float:
+        """Neighbourhood radius of the hand search (m)."""
+        return self._radius
+
+    # ------------------------------------------------------------------ preprocessing
+    def preprocess(
+        self, cloud: PointCloud, centre: NDArray | None = None, radius: float | None = None
+    ) -> tuple[FloatArray, FloatArray]:
+        """Crop, voxelise and (if missing) estimate normals: the points the hand search sees.
+
+        Non-finite points (and points whose normal is non-finite or zero) are dropped. Normals
+        present in the cloud are used as given (camera-facing for a camera view, outward for a
+        mesh surface cloud); missing ones are estimated and flipped towards
+        ``cloud.camera_position``.
+        """
+        if not isinstance(cloud, PointCloud):
+            raise TypeError(f"cloud must be a PointCloud, got {type(cloud).__name__}")
+        if (centre is None) != (radius is None):
+            raise ValueError("centre and radius must be given together")
+        pts = cloud.points
+        normals = cloud.normals
+        keep = np.all(np.isfinite(pts), axis=1)
+        if normals is not None:
+            keep &= np.all(np.isfinite(normals), axis=1) & (np.einsum("ij,ij->i", normals, normals) > 0)
+        if centre is not None:
+            centre = np.asarray(centre, dtype=np.float64).reshape(3)
+            if not np.all(np.isfinite(centre)):
+                raise ValueError(f"centre must be finite, got {centre}")
+            if not radius > 0:
+                raise ValueError(f"radius must be positive, got {radius}")
+            with np.errstate(invalid="ignore"):
+                keep &= np.einsum("ij,ij->i", pts - centre, pts - centre) <= radius * radius
+        pts = pts[keep]
+        normals = None if normals is None else normals[keep]
+        if len(pts) == 0:
+            return np.zeros((0, 3)), np.zeros((0, 3))
+        if self.params.voxel_size > 0:
+            pts, normals = voxelize(pts, normals, self.params.voxel_size)
+        elif normals is not None:
+            normals = normals / np.linalg.norm(normals, axis=1, keepdims=True)
+        if normals is None:
+            normals = estimate_normals(pts, self.params.normal_radius, cloud.camera_position)
+        return pts, normals
+
+    # ------------------------------------------------------------------ public API
+    def sample(
+        self,
+        cloud: PointCloud,
+        rng: np.random.Generator,
+        centre: NDArray | None = None,
+        radius: float | None = None,
+    ) -> GraspSet:
+        """Grasp candidates on ``cloud`` (optionally only within ``radius`` of ``centre``).
+
+        Returns an empty :class:`GraspSet` when nothing usable is left (empty cloud, all NaN,
+        nothing inside the crop, no collision-free hand).
+        """
+        return self.sample_with_info(cloud, rng, centre, radius).grasps
+
+    def sample_with_info(
+        self,
+        cloud: PointCloud,
+        rng: np.random.Generator,
+        centre: NDArray | None = None,
+        radius: float | None = None,
+    ) -> SearchResult:
+        """Like :meth:`sample`, also returning each grasp's sample index and the local frames."""
+        if not isinstance(rng, np.random.Generator):
+            raise TypeError(f"rng must be a numpy.random.Generator, got {type(rng).__name__}")
+        pts, normals = self.preprocess(cloud, centre, radius)
+        n_samples = min(self.params.num_samples, len(pts))
+        index = np.sort(rng.choice(len(pts), size=n_samples, replace=False)) if n_samples else np.zeros(0, np.int64)
+        return self.search(pts, normals, pts[index])
+
+    def search(self, points: FloatArray, normals: FloatArray, samples: FloatArray) -> SearchResult:
+        """Local frames and hand search at ``samples`` over the (preprocessed) ``points``."""
+        points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+        normals = np.asarray(normals, dtype=np.float64).reshape(-1, 3)
+        samples = np.asarray(samples, dtype=np.float64).reshape(-1, 3)
+        frames = compute_local_frames(points, normals, samples, self.params.nn_radius)
+        if len(samples) == 0 or len(points) == 0:
+            return SearchResult(GraspSet.empty(), np.zeros(0, np.int64), np.zeros(0, np.int64), frames)
+        return self._hand_search(points, frames)
+
+    # ------------------------------------------------------------------ hand search
+    def _hand_search(self, points: FloatArray, frames: LocalFrames) -> SearchResult:
+        base = frames.hand_base_rotations()  # (S, 3, 3)
+        n_s, n_p = len(base), len(points)
+        n_o = len(self._angles)
+        points32 = np.ascontiguousarray(points.T, dtype=np.float32)
+        dense_chunk = max(1, (4 * self.params.max_pairs) // max(n_p, 1))
+        poses, widths, sample_ids, orient_ids = [], [], [], []
+        for start in range(0, n_s, dense_chunk):
+            stop = min(start + dense_chunk, n_s)
+            seg, coords = self._neighbours(points32, frames.samples[start:stop], base[start:stop])
+            # Split into sub-chunks of about max_pairs (pair, orientation) elements, so that the
+            # per-pair arrays stay in cache.
+            counts = np.bincount(seg, minlength=stop - start)
+            bounds = np.concatenate([[0], np.cumsum(counts)])
+            first = 0
+            while first < stop - start:
+                limit = bounds[first] + max(self.params.max_pairs // n_o, 1)
+                last = max(first + 1, int(np.searchsorted(bounds, limit, side="right")) - 1)
+                last = min(last, stop - start)
+                lo, hi = bounds[first], bounds[last]
+                sl = slice(start + first, start + last)
+                out = self._evaluate(seg[lo:hi] - first, coords[:, lo:hi], frames.samples[sl], base[sl])
+                for pose, width, sid, oid in out:
+                    poses.append(pose)
+                    widths.append(width)
+                    sample_ids.append(sid + start + first)
+                    orient_ids.append(oid)
+                first = last
+        if not poses:
+            return SearchResult(GraspSet.empty(), np.zeros(0, np.int64), np.zeros(0, np.int64), frames)
+        sample_ids_a = np.concatenate(sample_ids)
+        orient_ids_a = np.concatenate(orient_ids)
+        order = np.lexsort((orient_ids_a, sample_ids_a))
+        grasps = GraspSet(np.concatenate(poses)[order], np.concatenate(widths)[order])
+        return SearchResult(grasps, sample_ids_a[order], orient_ids_a[order], frames)
+
+    def _neighbours(self, points: NDArray, samples: FloatArray, base: FloatArray) -> tuple[NDArray, NDArray]:
+        """(sample, point) pairs within the search radius, in each sample's base hand frame.
+
+        ``points`` is float32 ``(3, N)``. Returns ``seg`` (sample index of each pair, sorted)
+        and float32 ``(3, P)`` coordinates. For the curvature axis the pairs are also cropped
+        to the hand height, which rotating about that axis leaves unchanged.
+        """
+        f32 = np.float32
+        n_s = len(samples)
+        coords = (base.transpose(0, 2, 1).reshape(-1, 3).astype(f32) @ points).reshape(n_s, 3, -1)
+        coords -= np.einsum("si,sik->sk", samples, base).astype(f32)[:, :, None]
+        x_all, y_all, z_all = coords[:, 0], coords[:, 1], coords[:, 2]
+        near = x_all * x_all + y_all * y_all + z_all * z_all < f32(self._radius**2)
+        if self.params.hand_axis == "curvature":
+            near &= np.abs(z_all) < f32(self.hand.hand_height)
+        seg = np.nonzero(near)[0]
+        return seg, np.stack([x_all[near], y_all[near], z_all[near]])
+
+    def _evaluate(self, seg: NDArray, xyz: NDArray, samples: FloatArray, base: FloatArray) -> list:
+        """Hand search for a few samples, all orientations at once, from their neighbour pairs.
+
+        Every (orientation ``o``, sample ``s``, neighbour) triple is reduced to two numbers:
+        its bite level ``u = (x_h - init_bite) / deepen_step + 1`` (a point inside a finger at
+        level ``floor(u) = q`` collides at bite ``init_bite + j * deepen_step`` iff ``j >= q``)
+        and its lateral position ``t`` on GPD's finger grid (left finger ``i`` is slot ``i``,
+        right finger ``i`` slot ``n - 1 + i``: the two finger rows share one grid of pitch
+        ``(outer_diameter - finger_width) / (n - 1)``). A histogram over (o, s, slot, level)
+        then gives every finger's collision-free depth.
+        """
+        h, p = self.hand, self.params
+        f32 = np.float32
+        n_s = len(samples)
+        n = p.num_finger_placements
+        n_slots = 2 * n - 1
+        n_pad = n_slots + 2  # slot -1 and slot n_slots collect points outside the grid
+        k_max = self._k_max
+        n_lvl = k_max + 2
+        n_o = len(self._angles)
+        init_bite, depth, dstep, step = h.init_bite, h.hand_depth, p.deepen_step, self._step
+        ratio = h.finger_width / step
+        about_curvature = p.hand_axis == "curvature"
+        n_pairs = len(seg)
+        if n_pairs == 0:
+            return []
+        counts = np.bincount(seg, minlength=n_s)
+        has_pairs = counts > 0
+        starts = (np.cumsum(counts) - counts)[has_pairs]
+
+        # One matrix product gives u and t for every orientation: rows (o) of u, then of t.
+        cos, sin = np.cos(self._angles), np.sin(self._angles)
+        zero, one = np.zeros(n_o), np.ones(n_o)
+        if about_curvature:  # rotate about the hand axis: x_h = c x + s y, y_h = c y - s x
+            lhs = np.concatenate([xyz[:2], np.ones((1, n_pairs), f32)])
+            u_rows = np.stack([cos, sin, one * (1.0 - init_bite / dstep) * dstep], 1) / dstep
+            t_rows = np.stack([-sin, cos, one * (step - self._left_lo[0])], 1) / step
+        else:  # rotate about the approach axis: x_h = x, y_h = c y + s z, z_h = c z - s y
+            lhs = np.concatenate([xyz, np.ones((1, n_pairs), f32)])
+            u_rows = np.stack([one, zero, zero, one * (1.0 - init_bite / dstep) * dstep], 1) / dstep
+            t_rows = np.stack([zero, cos, sin, one * (step - self._left_lo[0])], 1) / step
+            z_rows = np.stack([zero, -sin, cos, zero], 1)
+        ut = np.concatenate([u_rows, t_rows]).astype(f32) @ lhs
+        u, t = ut[:n_o], ut[n_o:]
+        if not about_curvature:  # points outside the rotated hand height do not exist for it
+            u[np.abs(z_rows.astype(f32) @ lhs) >= f32(h.hand_height)] = np.inf
+
+        # Palm: a point behind the palm at the initial bite rules the orientation out; at least
+        # one point must lie in front of the initial fingertip line.
+        u_min = np.full((n_o, n_s), np.inf)
+        u_min[:, has_pairs] = np.minimum.reduceat(u, starts, axis=1)
+        min_x = init_bite + (u_min - 1.0) * dstep
+        usable = (min_x >= init_bite - depth) & (min_x < init_bite)
+        if not np.any(usable):
+            return []
+        # Histogram of (o, s, slot, level) over the points inside a finger slot.
+        np.clip(u, 0, k_max + 1, out=u)
+        lvl = u.astype(np.int32)
+        np.clip(t, 0, n_pad - 0.5, out=t)
+        whole = np.floor(t)
+        slot = whole.astype(np.int32)  # padded slot = grid slot + 1
+        frac = t - whole
+        os_base = (np.arange(n_o, dtype=np.int32)[:, None] * n_s + seg[None, :].astype(np.int32)) * (n_pad * n_lvl)
+        os_base += lvl
+        trash = np.int32(n_o * n_s * n_pad * n_lvl)
+        keys = []
+        for j in range(self._n_sub):  # a point can sit in several slots only if fingers overlap
+            key = os_base + np.maximum(slot - j, 0) * n_lvl
+            keys.append(np.where(frac + j < ratio, key, trash).ravel())
+        hist = np.bincount(keys[0] if len(keys) == 1 else np.concatenate(keys), minlength=trash + 1)
+        hist = hist[:trash].reshape(n_o * n_s, n_pad, n_lvl)[:, 1:-1]
+        hist[:, :, k_max + 1] = 1  # sentinel: an empty slot never collides
+        slot_lvl = np.argmax(hist > 0, axis=2)  # first bite level at which the slot collides
+        left_lvl, right_lvl = slot_lvl[:, :n], slot_lvl[:, n - 1 :]
+        free = (left_lvl > 0) & (right_lvl > 0) & usable.reshape(-1, 1)
+        count = free.sum(axis=1)
+        ok = count > 0
+        if not np.any(ok):
+            return []
+        # Middle free placement (GPD: the ceil(count / 2)-th one).
+        rank = np.cumsum(free, axis=1)
+        chosen = np.argmax(free & (rank == ((count + 1) // 2)[:, None]), axis=1)
+        rows = np.arange(n_o * n_s)
+        # Push forward: deepest level with the chosen fingers free and nothing behind the palm.
+        with np.errstate(invalid="ignore"):
+            palm_lvl = np.floor((min_x.ravel() + depth - init_bite) / dstep + 1e-6)
+        palm_lvl = np.where(np.isfinite(palm_lvl), palm_lvl, 0.0)
+        steps = np.minimum(np.minimum(left_lvl[rows, chosen], right_lvl[rows, chosen]) - 1, palm_lvl)
+        steps = np.where(ok, np.clip(steps, 0, k_max), -1).astype(np.intp)
+        # Closing region: between the inner faces (t in (chosen + 1 + ratio, chosen + n)), from
+        # the palm to the fingertips (level <= steps).
+        mid = (chosen + 0.5 * (1.0 + ratio + n)).reshape(n_o, n_s).astype(f32)
+        inside = np.abs(t - mid[:, seg]) < f32(0.5 * (n - 1.0 - ratio))
+        inside &= lvl <= steps.reshape(n_o, n_s).astype(np.int32)[:, seg]
+        t_min = np.full((n_o, n_s), np.inf)
+        t_max = np.full((n_o, n_s), -np.inf)
+        t_min[:, has_pairs] = np.minimum.reduceat(np.where(inside, t, f32(np.inf)), starts, axis=1)
+        t_max[:, has_pairs] = np.maximum.reduceat(np.where(inside, t, f32(-np.inf)), starts, axis=1)
+        width = ((t_max - t_min) * step).ravel()
+        with np.errstate(invalid="ignore"):
+            keep = ok & np.isfinite(width) & (width <= h.max_aperture)
+        idx = np.nonzero(keep)[0]
+        if len(idx) == 0:
+            return []
+        o_idx, s_idx = np.divmod(idx, n_s)
+        c, s = cos[o_idx], sin[o_idx]
+        rot = np.zeros((len(idx), 3, 3))
+        if about_curvature:
+            rot[:, 0, 0], rot[:, 0, 1], rot[:, 1, 0], rot[:, 1, 1], rot[:, 2, 2] = c, -s, s, c, 1.0
+        else:
+            rot[:, 0, 0], rot[:, 1, 1], rot[:, 1, 2], rot[:, 2, 1], rot[:, 2, 2] = 1.0, c, -s, s, c
+        rotation = base[s_idx] @ rot
+        bottom = init_bite + steps[idx] * dstep - depth
+        lateral = self._left_lo[chosen[idx]] + 0.5 * (h.finger_width + step * (n - 1))
+        local = np.stack([bottom, lateral, np.zeros(len(idx))], axis=1)
+        position = samples[s_idx] + np.einsum("sij,sj->si", rotation, local)
+        return [(make_pose(rotation, position), width[idx], s_idx, o_idx)]
