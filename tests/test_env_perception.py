@@ -27,3 +27,26 @@ def test_roi_cloud_equals_cropped_full_cloud():
             assert len(with_table) > len(roi)  # the table was seen, and dropped
         empty = roi_cloud(image, centre + [0.0, 0.0, 1.0], 0.05, placed.body_id)
         assert empty.is_empty
+
+
+def test_hidden_table_changes_no_object_pixel():
+    """The env hides the table from the wrist camera (it can never occlude the object)."""
+    from vpenv.envs.viewpoint_env import ViewpointGraspEnv
+    from _env_helpers import SMALL
+
+    env = ViewpointGraspEnv(**SMALL)
+    try:
+        env.reset(seed=0)
+        centre, body = env.target_centre, env.placed_object.body_id
+        positions = env.views.camera_positions(centre)[env.action_masks()]
+        for position in positions[:4]:
+            hidden = env.camera.render(env.scene, position, centre)
+            with env._table_shown():
+                shown = env.camera.render(env.scene, position, centre)
+            on_object = shown.segmentation == body
+            assert on_object.sum() > 0
+            np.testing.assert_array_equal(hidden.segmentation == body, on_object)
+            np.testing.assert_array_equal(hidden.depth[on_object], shown.depth[on_object])
+            assert np.isfinite(shown.depth).sum() > np.isfinite(hidden.depth).sum()  # the table is only in one
+    finally:
+        env.close()

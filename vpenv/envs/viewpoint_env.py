@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import time
 import warnings
+from contextlib import contextmanager
 from collections import OrderedDict
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field
@@ -252,6 +253,8 @@ class ViewpointGraspEnv(gym.Env):
             self.action_space = spaces.Box(-1.0, 1.0, (2,), np.float32)
 
         self._scene = Scene(table=True)
+        self._table_visible = True
+        self._show_table(False)
         self._gt_cache: OrderedDict[str, Any] = OrderedDict()
         self._gt_cache_size = 64
         self._figure = None
@@ -462,6 +465,33 @@ class ViewpointGraspEnv(gym.Env):
         self._target_label = None if label is None else bool(label)
         self._mask = self.views.feasible(self._target_centre)
 
+    def _show_table(self, visible: bool) -> None:
+        """Make the table visible to renders or not (TinyRenderer skips fully transparent bodies).
+
+        Every feasible camera is above the table top and every object point is on or above it,
+        so the table can never occlude the object in a view: hiding it for the wrist camera
+        changes no object pixel and the env drops the table's points anyway, but makes each
+        render several times cheaper. The first-view depth observation and the ``rgb_array``
+        picture show it. (With ``noise="gaussian"`` the object's pixels along its contact line
+        with the table border empty pixels instead of table, so the noise model's edge dropout
+        can also hit that line, a centimetre below any grasp the hand can make.)
+        """
+        scene = self.scene
+        if scene.table_id is None or visible == self._table_visible:
+            return
+        rgba = [0.6, 0.5, 0.4, 1.0] if visible else [0.6, 0.5, 0.4, 0.0]
+        scene.client.changeVisualShape(scene.table_id, -1, rgbaColor=rgba)
+        self._table_visible = visible
+
+    @contextmanager
+    def _table_shown(self, visible: bool = True) -> Iterator[None]:
+        previous = self._table_visible
+        self._show_table(visible)
+        try:
+            yield
+        finally:
+            self._show_table(previous)
+
     def _keep_filter(self):
         target, depth = self._target_pose, self.hand.hand_depth
         dist, angle = self.neighbourhood_distance, self.neighbourhood_angle
@@ -512,7 +542,8 @@ class ViewpointGraspEnv(gym.Env):
         for _ in range(tries):
             index = int(rng.choice(np.flatnonzero(self.views.feasible(look))))
             position = look + self.views.standoff * self.views.directions[index]
-            image = self.camera.render(self.scene, position, look, rng=rng)
+            with self._table_shown(self.include_depth):  # the depth observation shows the table
+                image = self.camera.render(self.scene, position, look, rng=rng)
             centre = self._visible_object_point(image, placed, rng)
             if centre is None:
                 continue
@@ -530,7 +561,8 @@ class ViewpointGraspEnv(gym.Env):
         rng = np.random.default_rng([self._episode_seed, 2])
         index = int(rng.choice(np.flatnonzero(self._mask)))
         position = self.views.camera_positions(self._target_centre)[index]
-        image = self.camera.render(self.scene, position, self._target_centre, rng=rng)
+        with self._table_shown():
+            image = self.camera.render(self.scene, position, self._target_centre, rng=rng)
         return self._encode_depth(image.depth), position
 
     def _encode_depth(self, depth: NDArray) -> NDArray[np.uint8]:
@@ -668,7 +700,8 @@ class ViewpointGraspEnv(gym.Env):
 
     def _draw(self) -> NDArray[np.uint8]:
         cam = self.observer
-        image = cam.render_scene(self.scene.client)
+        with self._table_shown():
+            image = cam.render_scene(self.scene.client)
         if self._placed is None:
             return image
         positions = self.views.camera_positions(self._target_centre)
