@@ -39,17 +39,21 @@ def _pick_tangent(points: NDArray, axis: int, limit: NDArray) -> NDArray:
     """Difference to the nearer-in-depth neighbour along ``axis``; NaN where none is close enough."""
     pts = points if axis == 1 else points.transpose(1, 0, 2)
     lim = limit if axis == 1 else limit.T
+    rows, cols = pts.shape[:2]
     diff = pts[:, 1:] - pts[:, :-1]  # diff[:, j] = P[j + 1] - P[j]
     step = np.abs(diff[..., 2])
     step[np.isnan(step)] = np.inf
-    rows, cols = pts.shape[:2]
-    inf_col = np.full((rows, 1), np.inf)
-    step_fwd = np.concatenate([step, inf_col], axis=1)  # forward step at j
-    step_bwd = np.concatenate([inf_col, step], axis=1)  # backward step at j
-    use_fwd = step_fwd <= step_bwd
-    nan_col = np.full((rows, 1, 3), np.nan)
-    tangent = np.where(use_fwd[..., None], np.concatenate([diff, nan_col], axis=1), np.concatenate([nan_col, diff], axis=1))
-    tangent[~(np.minimum(step_fwd, step_bwd) <= lim)] = np.nan
+    best = np.empty((rows, cols))  # depth step to the chosen neighbour
+    best[:, :-1] = step  # forward
+    best[:, -1] = np.inf
+    tangent = np.empty_like(pts)
+    tangent[:, :-1] = diff
+    tangent[:, -1] = np.nan
+    use_bwd = np.zeros((rows, cols), dtype=bool)
+    use_bwd[:, 1:] = step < best[:, 1:]  # backward step smaller than forward
+    np.copyto(tangent[:, 1:], diff, where=use_bwd[:, 1:, None])
+    np.copyto(best[:, 1:], step, where=use_bwd[:, 1:])
+    tangent[~(best <= lim)] = np.nan
     return tangent if axis == 1 else tangent.transpose(1, 0, 2)
 
 

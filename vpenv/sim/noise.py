@@ -84,11 +84,14 @@ class GaussianNoise:
         span = self.grazing_end_deg - self.grazing_start_deg
         grazing = np.clip((incidence - self.grazing_start_deg) / span, 0.0, 1.0)
         grazing = np.where(np.isnan(incidence), 1.0, grazing)  # no normal: an edge or a speck
-        padded = np.pad(depth, 1, mode="edge")  # the image border is not a depth edge
-        neighbours = np.stack([padded[:-2, 1:-1], padded[2:, 1:-1], padded[1:-1, :-2], padded[1:-1, 2:]])
-        with np.errstate(invalid="ignore"):
-            step = np.abs(neighbours - depth[None])
-        edge = np.any(~(step <= self.edge_jump), axis=0)
+        with np.errstate(invalid="ignore"):  # a step to a 4-neighbour above edge_jump or to a missing one
+            across = ~(np.abs(depth[:, 1:] - depth[:, :-1]) <= self.edge_jump)
+            along = ~(np.abs(depth[1:] - depth[:-1]) <= self.edge_jump)
+        edge = np.zeros(depth.shape, dtype=bool)  # the image border itself is not an edge
+        edge[:, 1:] |= across
+        edge[:, :-1] |= across
+        edge[1:] |= along
+        edge[:-1] |= along
         prob = np.maximum(grazing, np.where(edge, self.edge_dropout, 0.0))
         return np.where(np.isfinite(depth), prob, 0.0)
 
