@@ -138,3 +138,17 @@ def test_device_selection():
         assert GraspClassifier(LeNet(3), device="auto").device.type == "cpu"
     else:
         assert GraspClassifier(LeNet(3), device="auto").device.type == "cuda"
+
+
+def test_bfloat16_inference_close_to_float32_and_refresh_after_weight_change():
+    clf = _classifier()
+    images = _images()
+    fast = GraspClassifier(clf.net, clf.mean, clf.std, precision="bfloat16")
+    ref = clf.scores(images)
+    np.testing.assert_allclose(fast.scores(images), ref, atol=0.05 * (np.abs(ref).max() + 1e-3))
+    with torch.no_grad():
+        clf.net.fc2.bias += torch.tensor([0.0, 1.0])
+    clf.refresh()
+    np.testing.assert_allclose(clf.scores(images), ref + 1.0, rtol=1e-4, atol=1e-4)
+    with pytest.raises(ValueError, match="precision"):
+        GraspClassifier(LeNet(3), precision="int4")

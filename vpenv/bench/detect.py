@@ -49,6 +49,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--distance", type=float, default=0.3, help="camera distance, m (default: 0.3)")
     parser.add_argument("--roi-radius", type=float, default=0.08, help="workspace ball, m (default: 0.08)")
     parser.add_argument("--channels", type=int, default=None, choices=[15, 12, 3], help="classifier variant (default: the shipped default)")
+    parser.add_argument("--weights", default=None, help="classifier weights file (default: the shipped default)")
     parser.add_argument("--threads", type=int, default=1, help="torch threads (default: 1)")
     parser.add_argument("--device", default="cpu", help="classifier device: cpu, cuda or auto (default: cpu)")
     parser.add_argument("--seed", type=int, default=0)
@@ -90,8 +91,10 @@ def _median(values: list[float]) -> float:
 
 
 def _classifier(args: argparse.Namespace):
-    from vpenv.grasp.classifier import load_default_classifier
+    from vpenv.grasp.classifier import GraspClassifier, load_default_classifier
 
+    if args.weights:
+        return GraspClassifier.load(args.weights, channels=args.channels, device=args.device)
     return load_default_classifier(args.channels, device=args.device)
 
 

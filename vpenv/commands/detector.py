@@ -59,6 +59,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     t.add_argument("--val-fraction", type=float, default=0.15, help="fraction of training objects held out for validation")
     t.add_argument("--max-train", type=int, default=None, help="use at most this many training examples")
     t.add_argument("--threads", type=int, default=1, help="torch threads (default: 1)")
+    t.add_argument("--no-bf16", action="store_true", help="train in float32 instead of bfloat16 autocast")
     t.add_argument("--weights-dtype", default="int8", choices=["int8", "float16", "float32"], help="storage of the weights (default: int8)")
     t.add_argument("--default-channels", type=int, default=None, choices=[15, 12, 3], help="variant the default detector loads (card field)")
     t.add_argument("--seed", type=int, default=0)
@@ -139,6 +140,7 @@ def _train(args: argparse.Namespace) -> int:
         seed=args.seed,
         threads=args.threads,
         max_train=args.max_train,
+        bf16=not args.no_bf16,
     )
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)

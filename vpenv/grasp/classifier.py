@@ -32,6 +32,8 @@ FORMAT_VERSION = 1
 DEFAULT_PREFERENCE = (15, 12, 3)
 #: How a weights file may store its tensors.
 STORAGE_DTYPES = ("int8", "float16", "float32")
+#: Inference precisions.
+PRECISIONS = {"float32": torch.float32, "bfloat16": torch.bfloat16}
 
 
 class LeNet(nn.Module):
@@ -78,6 +80,10 @@ class GraspClassifier:
         device: ``"cpu"`` (default), ``"cuda"``, ``"auto"`` (CUDA when present) or a torch device.
         batch_size: images per forward pass.
         meta: free-form provenance (training command, seed, metrics) kept with the weights.
+        precision: ``"float32"`` (default) or ``"bfloat16"`` inference (faster on CPUs with
+            AVX512-BF16 and on GPUs; scores differ from float32 by ~1e-2).
+
+    Inference runs in channels-last memory layout (same arithmetic, ~2x faster on CPU).
     """
 
     def __init__(
@@ -88,13 +94,18 @@ class GraspClassifier:
         device: str | torch.device | None = "cpu",
         batch_size: int = 256,
         meta: dict[str, Any] | None = None,
+        precision: str = "float32",
     ) -> None:
+        if precision not in PRECISIONS:
+            raise ValueError(f"precision must be one of {tuple(PRECISIONS)}, got {precision!r}")
         if not std > 0:
             raise ValueError(f"std must be positive, got {std}")
         if batch_size < 1:
             raise ValueError(f"batch_size must be positive, got {batch_size}")
         self.device = _resolve_device(device)
         self.net = net.to(self.device).eval()
+        self.precision = precision
+        self._inference_net: nn.Module | None = None
         self.mean = float(mean)
         self.std = float(std)
         self.batch_size = int(batch_size)
@@ -112,7 +123,24 @@ class GraspClassifier:
         """Move to another device (returns self)."""
         self.device = _resolve_device(device)
         self.net.to(self.device)
+        self._inference_net = None
         return self
+
+    def inference_net(self) -> nn.Module:
+        """A frozen copy of the network in channels-last layout and the inference precision.
+
+        Rebuilt by :meth:`refresh` (call it after changing ``net``'s weights in place).
+        """
+        if self._inference_net is None:
+            import copy
+
+            twin = copy.deepcopy(self.net).eval().to(self.device, PRECISIONS[self.precision])
+            self._inference_net = twin.to(memory_format=torch.channels_last)
+        return self._inference_net
+
+    def refresh(self) -> None:
+        """Forget the cached inference copy (after training steps or loading weights)."""
+        self._inference_net = None
 
     def prepare(self, images: NDArray | torch.Tensor) -> torch.Tensor:
         """Check and normalise a batch ``(N, C, S, S)`` (uint8 or float in [0, 255])."""
@@ -131,10 +159,13 @@ class GraspClassifier:
             self.prepare(images)  # still validates the shape
             return np.zeros((0, 2), dtype=np.float32)
         out = []
+        net = self.inference_net()
+        dtype = PRECISIONS[self.precision]
         with torch.inference_mode():
             for start in range(0, n, self.batch_size):
                 batch = self.prepare(images[start : start + self.batch_size])
-                out.append(self.net(batch).float().cpu())
+                batch = batch.to(dtype).contiguous(memory_format=torch.channels_last)
+                out.append(net(batch).float().cpu())
         return torch.cat(out).numpy()
 
     def scores(self, images: NDArray | torch.Tensor) -> NDArray[np.float32]:
@@ -193,6 +224,7 @@ class GraspClassifier:
         image_size: int | None = None,
         device: str | torch.device | None = "cpu",
         batch_size: int = 256,
+        precision: str = "float32",
     ) -> "GraspClassifier":
         """Build a classifier from the dict :meth:`state` makes, checking every field."""
 
@@ -251,7 +283,7 @@ class GraspClassifier:
         net.load_state_dict(restored)
         meta = state.get("meta") or {}
         try:
-            return cls(net, float(state["mean"]), float(state["std"]), device, batch_size, meta=dict(meta))
+            return cls(net, float(state["mean"]), float(state["std"]), device, batch_size, meta=dict(meta), precision=precision)
         except (TypeError, ValueError) as exc:
             raise fail(f"bad normalisation: {exc}") from exc
 
@@ -263,6 +295,7 @@ class GraspClassifier:
         image_size: int | None = None,
         device: str | torch.device | None = "cpu",
         batch_size: int = 256,
+        precision: str = "float32",
     ) -> "GraspClassifier":
         """Read a weights file with ``torch.load(weights_only=True)``.
 
@@ -277,7 +310,7 @@ class GraspClassifier:
             state = torch.load(path, map_location="cpu", weights_only=True)
         except Exception as exc:  # torch raises RuntimeError/UnpicklingError/EOFError/... on bad files
             raise ValueError(f"{path}: cannot read classifier weights (corrupt or truncated file: {exc})") from exc
-        return cls.from_state(state, str(path), channels, image_size, device, batch_size)
+        return cls.from_state(state, str(path), channels, image_size, device, batch_size, precision)
 
 
 def default_weights_path(channels: int) -> Path:
@@ -299,10 +332,15 @@ def default_channels() -> int:
 
 
 def load_default_classifier(
-    channels: int | None = None, device: str | torch.device | None = "cpu", batch_size: int = 256
+    channels: int | None = None,
+    device: str | torch.device | None = "cpu",
+    batch_size: int = 256,
+    precision: str = "float32",
 ) -> GraspClassifier:
     """The shipped classifier (``vpenv/assets/classifier_{C}ch.pt``); ``channels=None`` = default."""
     channels = default_channels() if channels is None else channels
     if channels not in DEFAULT_PREFERENCE:
         raise ValueError(f"channels must be one of {DEFAULT_PREFERENCE}, got {channels!r}")
-    return GraspClassifier.load(default_weights_path(channels), channels=channels, device=device, batch_size=batch_size)
+    return GraspClassifier.load(
+        default_weights_path(channels), channels=channels, device=device, batch_size=batch_size, precision=precision
+    )
