@@ -93,9 +93,11 @@ def test_dir_loader_reads_stl_obj_ply_with_scale(tmp_path: Path):
     sub = tmp_path / "more"
     sub.mkdir()
     trimesh.creation.icosphere(radius=30.0).export(sub / "c_ball.ply")
+    trimesh.creation.capsule(radius=15.0, height=50.0).export(sub / "d_capsule.glb")
     (tmp_path / "notes.txt").write_text("not a mesh")
     models = load_object_set(f"dir:{tmp_path}?scale=0.001&category=box", split=None)
-    assert [m.name for m in models] == ["a_box", "b_can", "more/c_ball"]
+    assert [m.name for m in models] == ["a_box", "b_can", "more/c_ball", "more/d_capsule"]
+    assert models[3].extents[2] == pytest.approx(0.08, abs=1e-6)  # GLB: capsule 50 + 2 * 15 mm
     np.testing.assert_allclose(models[0].extents, [0.04, 0.06, 0.10], atol=1e-9)
     assert models[1].extents[2] == pytest.approx(0.08)
     assert all(m.category == "box" for m in models)

@@ -157,6 +157,14 @@ def test_close_is_idempotent_and_context_manager_closes():
     assert pybullet.getConnectionInfo(physicsClientId=cid)["isConnected"] == 0
 
 
+def test_scene_refuses_to_pickle():
+    import pickle
+
+    with Scene() as scene:
+        with pytest.raises(TypeError, match="cannot be pickled"):
+            pickle.dumps(scene)
+
+
 def test_deleting_an_open_scene_disconnects():
     scene = Scene()
     cid = scene.connection_id

@@ -192,6 +192,9 @@ class Scene:
         except pybullet.error:
             return False
 
+    def __reduce__(self):
+        raise TypeError("a Scene owns a PyBullet connection and cannot be pickled; build a new Scene where it is needed")
+
     def __enter__(self) -> "Scene":
         return self
 
