@@ -261,3 +261,13 @@ def test_same_seed_same_scene_and_depth_bit_for_bit_across_processes():
         exec(compile(_DETERMINISM_SCRIPT, "<determinism>", "exec"), namespace)  # same code, this process
     assert buffer.getvalue().strip().splitlines()[-1] == outputs[0]
     assert hashlib.sha256(namespace["image"].depth.tobytes()).hexdigest() == outputs[0].split()[0]
+
+
+def test_pybullet_without_numpy_is_refused_clearly(monkeypatch):
+    import vpenv.sim.bullet as bullet
+
+    monkeypatch.setattr(bullet.pybullet, "isNumpyEnabled", lambda: False)
+    with pytest.raises(RuntimeError, match="built without numpy"):
+        Scene()
+    with pytest.raises(RuntimeError, match="built without numpy"):
+        DepthCamera()
