@@ -102,7 +102,7 @@ def grasp_images(
     cloud: PointCloud,
     grasps: GraspSet,
     params: ImageParams = ImageParams(),
-    chunk_size: int = 256,
+    chunk_size: int = 64,
 ) -> NDArray[np.uint8]:
     """Grasp images ``(N, params.channels, size, size)`` uint8 for ``grasps`` on ``cloud``.
 
@@ -163,10 +163,13 @@ def _chunk_images(
     union = np.unique(np.concatenate([np.asarray(nb, dtype=np.int64) for nb in neighbours]))
     sub_points = points[union]
     local = np.matmul(sub_points[None] - pos[:, None, :], rot)  # R^T (p - t), float64
-    unit = _to_unit(local, params)
-    inside = np.all((unit > 0.0) & (unit < 1.0), axis=2)
+    x, y, z = local[..., 0], local[..., 1], local[..., 2]
+    half_od = params.outer_diameter / 2.0
+    inside = (x > 0.0) & (x < params.depth) & (y > -half_od) & (y < half_od) & (z > -params.height) & (z < params.height)
     grasp_index, sub_index = np.nonzero(inside)
-    unit = unit[grasp_index, sub_index]
+    unit = _to_unit(local[grasp_index, sub_index], params)
+    # Guard against rounding at the faces: GPD's strict bounds, expressed in unit coordinates.
+    unit = np.clip(unit, 0.0, np.nextafter(1.0, 0.0))
     point_index = union[sub_index]
     local_normals = np.abs(np.einsum("kji,kj->ki", rot[grasp_index], normals[point_index]))
 
