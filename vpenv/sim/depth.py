@@ -67,7 +67,8 @@ def estimate_normals(
         intrinsics: the camera's intrinsics (pixel footprint sets the depth-edge threshold).
         max_incidence_deg: neighbours whose depth step exceeds what a surface this oblique to the
             ray would give are treated as across a depth edge.
-        normal_window: odd block size for averaging normals (1 = no averaging).
+        normal_window: odd block size for averaging normals (1 = no averaging). Averaging
+            lowers noise on flat faces but also blurs creases (box edges) by ``window // 2`` px.
     """
     if normal_window < 1 or normal_window % 2 == 0:
         raise ValueError(f"normal_window must be a positive odd integer, got {normal_window}")
