@@ -85,8 +85,20 @@ def run(args: argparse.Namespace) -> int:
     return 2
 
 
-def _command_line() -> str:
-    return "vpenv " + " ".join(shlex.quote(a) for a in sys.argv[1:])
+def _command_line(args: argparse.Namespace) -> str:
+    """The equivalent ``vpenv detector ACTION ...`` command, from the parsed arguments."""
+    parts = ["vpenv", "detector", args.detector_command]
+    for key, value in sorted(vars(args).items()):
+        if key in ("detector_command", "command", "_run") or value is None or value is False:
+            continue
+        flag = "--" + key.replace("_", "-")
+        if value is True:
+            parts.append(flag)
+        elif isinstance(value, list):
+            parts += [flag, ",".join(str(v) for v in value)]
+        else:
+            parts += [flag, str(value)]
+    return " ".join(shlex.quote(p) for p in parts)
 
 
 def _generate(args: argparse.Namespace) -> int:
@@ -114,7 +126,7 @@ def _generate(args: argparse.Namespace) -> int:
     data = generate_dataset(config, workers=args.workers, progress=not args.no_progress)
     seconds = time.perf_counter() - t0
     info = dataset_info(data)
-    info["command"] = _command_line()
+    info["command"] = _command_line(args)
     info["seconds"] = seconds
     import numpy as np
 
@@ -148,7 +160,7 @@ def _train(args: argparse.Namespace) -> int:
     variants = {}
     for channels in args.channels:
         classifier, info = train_classifier(data, channels, config, progress=not args.no_progress)
-        classifier.meta["command"] = _command_line()
+        classifier.meta["command"] = _command_line(args)
         path = classifier.save(out / f"classifier_{channels}ch.pt", dtype=args.weights_dtype)
         stored = GraspClassifier.load(path, channels=channels)  # metrics of the weights as shipped
         stored.net.eval()
@@ -165,7 +177,7 @@ def _train(args: argparse.Namespace) -> int:
     card_path = out / "classifier.json"
     card = json.loads(card_path.read_text()) if card_path.is_file() else {}
     card.setdefault("variants", {}).update(variants)
-    card["command"] = _command_line()
+    card["command"] = _command_line(args)
     card["seed"] = args.seed
     card["dataset"] = {"file": str(args.data), **dataset_info(data)}
     if args.default_channels is not None:
@@ -274,7 +286,7 @@ def _eval(args: argparse.Namespace) -> int:
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         Path(args.json).write_text(
-            json.dumps(clean_json({"data": str(args.data), "command": _command_line(), "variants": results}), indent=2)
+            json.dumps(clean_json({"data": str(args.data), "command": _command_line(args), "variants": results}), indent=2)
             + "\n"
         )
         print(f"wrote {args.json}")

@@ -195,8 +195,9 @@ def train_classifier(
             f"[{channels}ch] epoch {epoch + 1}: loss {record['train_loss']:.4f}  val acc {val['accuracy']:.4f}  "
             f"val auc {val['roc_auc']:.4f}  ({record['seconds']:.0f} s)"
         )
-        score = val["balanced_accuracy"]
-        if score > best_acc:
+        # Select on balanced accuracy (accuracy when the validation objects gave one class).
+        score = val["balanced_accuracy"] if math.isfinite(val["balanced_accuracy"]) else val["accuracy"]
+        if best_state is None or score > best_acc:
             best_acc, best_epoch, stale = score, epoch + 1, 0
             best_state = {k: v.detach().clone() for k, v in net.state_dict().items()}
         else:
