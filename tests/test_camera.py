@@ -223,6 +223,17 @@ def test_egl_fallback_or_egl_accuracy(box_scene):
             on_box = image.segmentation.reshape(-1)[index] == 1
             distance, _ = _box_distance_and_normals(cloud.points[on_box])
             assert on_box.sum() > 100 and np.median(distance) < 5e-4
+            # the plugin is process-wide: a second EGL scene falls back instead of corrupting the first
+            with pytest.warns(RuntimeWarning, match="once per process"):
+                second = Scene(egl=True)
+            with second:
+                assert not second.egl_enabled
+                second.add_object_at_pose(model, BOX_POSE)
+                other = DepthCamera(CameraIntrinsics(160, 120)).render(second, TARGET + [0.3, 0.1, 0.25], TARGET)
+                again = DepthCamera(CameraIntrinsics(160, 120)).render(egl_scene, TARGET + [0.3, 0.1, 0.25], TARGET)
+                np.testing.assert_array_equal(again.segmentation, image.segmentation)
+                egl_pixels = np.sum(image.segmentation == 1)
+                assert abs(np.sum(other.segmentation == 1) - egl_pixels) < 0.05 * egl_pixels  # same box, other renderer
         else:
             assert any("EGL renderer plugin could not be loaded" in str(w.message) for w in caught)
     finally:

@@ -14,6 +14,7 @@ import contextlib
 import os
 import tempfile
 import warnings
+import weakref
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from functools import cached_property
@@ -31,6 +32,10 @@ from vpenv.objects.model import ObjectModel, silence_c_stdout, write_parts_obj
 from vpenv.sim.bullet import client_id, direct_client
 
 COLLISION_MODES = ("parts", "mesh", "none")
+#: Open scenes holding PyBullet's EGL plugin. The plugin is process-wide (a second copy makes every
+#: EGL scene render the last one's bodies, and closing one crashes the other), so at most one
+#: open scene may use it; this registry is the only module state and holds no strong references.
+_EGL_SCENES: "weakref.WeakSet[Scene]" = weakref.WeakSet()
 
 
 @dataclass(eq=False)
@@ -118,8 +123,10 @@ def resting_pose(
 class Scene:
     """One PyBullet DIRECT world: an optional table (top at z = 0) and placed objects.
 
-    ``egl=True`` loads PyBullet's EGL renderer plugin (GPU rendering where available) for
-    cameras with ``renderer="egl"``; it warns and leaves TinyRenderer in use when it cannot.
+    ``egl=True`` loads PyBullet's EGL renderer plugin (GPU rendering where available); every camera
+    then renders this scene through it. PyBullet supports the plugin once per process, so while one
+    open scene holds it, further ``egl=True`` scenes warn and use TinyRenderer (as they do where the
+    plugin cannot be loaded).
 
     Use as a context manager or call :meth:`close`; ``close`` is idempotent.
     """
@@ -137,10 +144,16 @@ class Scene:
         self.table_id: int | None = None
         self._egl = False
         if egl:  # the plugin must be loaded before any visual shape exists
-            self._egl = self._load_egl()
-            if not self._egl:
-                warnings.warn("PyBullet's EGL renderer plugin could not be loaded; cameras will use TinyRenderer",
-                              RuntimeWarning, stacklevel=2)
+            if any(not s.is_closed for s in _EGL_SCENES):
+                warnings.warn("another open Scene already uses the EGL renderer plugin, which PyBullet supports once "
+                              "per process; this scene uses TinyRenderer", RuntimeWarning, stacklevel=2)
+            else:
+                self._egl = self._load_egl()
+                if self._egl:
+                    _EGL_SCENES.add(self)
+                else:
+                    warnings.warn("PyBullet's EGL renderer plugin could not be loaded; cameras will use TinyRenderer",
+                                  RuntimeWarning, stacklevel=2)
         if table:
             half = [table_size[0] / 2.0, table_size[1] / 2.0, table_thickness / 2.0]
             col = self.client.createCollisionShape(pybullet.GEOM_BOX, halfExtents=half)
