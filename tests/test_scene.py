@@ -55,6 +55,25 @@ def test_most_probable_box_pose_lies_on_largest_face(boxes):
             assert height == pytest.approx(np.min(model.extents), abs=1e-9)
 
 
+def test_upright_stands_boxes_and_cylinders_on_their_ends(boxes, cylinders):
+    with Scene() as scene:
+        for model in boxes[:3] + cylinders[:3]:
+            placed = scene.add_object(model, np.random.default_rng(1), stable_pose="upright")
+            np.testing.assert_allclose(placed.pose[:3, 2], [0.0, 0.0, 1.0], atol=1e-9)
+            assert placed.mesh_world.extents[2] == pytest.approx(model.extents[2], abs=1e-9)
+
+
+def test_sampled_poses_follow_the_probabilities(cylinders):
+    model = cylinders[0]
+    transforms, probs = model.stable_poses()
+    upright = np.abs(transforms[:, 2, 2]) > 0.99
+    rng = np.random.default_rng(0)
+    from vpenv.sim import resting_pose
+
+    draws = np.array([abs(resting_pose(model, rng)[2, 2]) > 0.99 for _ in range(400)])
+    assert abs(draws.mean() - probs[upright].sum()) < 0.05
+
+
 def test_given_position_and_yaw_are_exact(boxes):
     model = boxes[0]
     with Scene() as scene:

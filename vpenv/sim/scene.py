@@ -101,12 +101,14 @@ def resting_pose(
         index = int(rng.choice(len(probs), p=probs))
     elif stable_pose == "most_probable":
         index = 0
+    elif stable_pose == "upright":  # the resting pose that keeps the model's own z axis most vertical
+        index = int(np.argmax(transforms[:, 2, 2] + 1e-9 * probs))
     elif isinstance(stable_pose, (int, np.integer)) and not isinstance(stable_pose, bool):
         if not 0 <= stable_pose < len(probs):
             raise ValueError(f"stable_pose index {stable_pose} out of range: {model.name} has {len(probs)} poses")
         index = int(stable_pose)
     else:
-        raise ValueError(f"stable_pose must be 'sample', 'most_probable' or an index, got {stable_pose!r}")
+        raise ValueError(f"stable_pose must be 'sample', 'most_probable', 'upright' or an index, got {stable_pose!r}")
     rest = transforms[index]
     if yaw is None:
         yaw = float(rng.uniform(0.0, 2.0 * np.pi))
@@ -281,8 +283,9 @@ class Scene:
             position_xy: nominal xy of the object's centre of mass (default the origin).
             yaw: rotation about world z (rad); drawn uniformly from ``rng`` when ``None``.
             xy_range: half-width of the uniform xy offset added to ``position_xy``.
-            stable_pose: ``"sample"`` (by the poses' probabilities), ``"most_probable"``, or an
-                index into ``model.stable_poses()``.
+            stable_pose: ``"sample"`` (by the poses' probabilities), ``"most_probable"``,
+                ``"upright"`` (the stable pose keeping the model's z axis most vertical: standing
+                boxes and cylinders, as on a turntable) or an index into ``model.stable_poses()``.
             collision: ``"parts"`` (convex pieces), ``"mesh"`` (exact static triangle mesh)
                 or ``"none"`` (visual only).
         """
