@@ -282,3 +282,25 @@ def test_pybullet_without_numpy_is_refused_clearly(monkeypatch):
         Scene()
     with pytest.raises(RuntimeError, match="built without numpy"):
         DepthCamera()
+
+
+def test_grazing_incidence_dropout_follows_the_angle():
+    noise = GaussianNoise(grazing_start_deg=70.0, grazing_end_deg=85.0, edge_dropout=0.0)
+    intr = CameraIntrinsics(120, 90)
+    with Scene() as scene:  # bare table seen from low down: incidence grows towards the horizon
+        image = DepthCamera(intr).render(scene, [-0.45, 0.0, 0.06], [0.3, 0.0, 0.0])
+    points = image.points_world()
+    rays = points - image.camera_position
+    cos_inc = np.abs(rays[..., 2]) / np.linalg.norm(rays, axis=-1)
+    incidence = np.degrees(np.arccos(cos_inc))
+    prob = noise.dropout_probability(image.depth, intr)
+    inner = np.zeros_like(prob, dtype=bool)
+    inner[2:-2, 2:-2] = True
+    valid = np.isfinite(image.depth) & inner
+    steep, grazing = valid & (incidence < 69.0), valid & (incidence > 85.5)
+    assert steep.sum() > 50 and grazing.sum() > 50
+    assert np.all(prob[steep] == 0.0)
+    assert np.all(prob[grazing] > 0.99)
+    middle = valid & (incidence > 72.0) & (incidence < 83.0)
+    assert middle.sum() > 50
+    np.testing.assert_allclose(prob[middle], (incidence[middle] - 70.0) / 15.0, atol=0.05)
