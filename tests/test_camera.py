@@ -287,8 +287,8 @@ def test_pybullet_without_numpy_is_refused_clearly(monkeypatch):
 def test_grazing_incidence_dropout_follows_the_angle():
     noise = GaussianNoise(grazing_start_deg=70.0, grazing_end_deg=85.0, edge_dropout=0.0)
     intr = CameraIntrinsics(120, 90)
-    with Scene() as scene:  # bare table seen from low down: incidence grows towards the horizon
-        image = DepthCamera(intr).render(scene, [-0.45, 0.0, 0.06], [0.3, 0.0, 0.0])
+    with Scene(table_size=(3.0, 3.0)) as scene:  # bare table seen from low down: incidence grows to the horizon
+        image = DepthCamera(intr).render(scene, [-1.0, 0.0, 0.1], [0.0, 0.0, 0.0])
     points = image.points_world()
     rays = points - image.camera_position
     cos_inc = np.abs(rays[..., 2]) / np.linalg.norm(rays, axis=-1)
