@@ -139,7 +139,7 @@ def _generate(args: argparse.Namespace) -> int:
 
 def _train(args: argparse.Namespace) -> int:
     from vpenv.grasp.dataset import dataset_info, load_dataset
-    from vpenv.grasp.training import TrainConfig, evaluate_classifier, split_objects, train_classifier
+    from vpenv.grasp.training import TrainConfig, evaluate_by_category, split_objects, train_classifier
     from vpenv.grasp.classifier import GraspClassifier
 
     data = load_dataset(args.data)
@@ -164,7 +164,9 @@ def _train(args: argparse.Namespace) -> int:
         path = classifier.save(out / f"classifier_{channels}ch.pt", dtype=args.weights_dtype)
         stored = GraspClassifier.load(path, channels=channels)  # metrics of the weights as shipped
         stored.net.eval()
-        info["test"] = evaluate_classifier(stored, data["images"], data["labels"], test_idx) if len(test_idx) else None
+        by_category = evaluate_by_category(stored, data, test_idx) if len(test_idx) else {}
+        info["test"] = by_category.get("all")
+        info["test_by_category"] = {k: v for k, v in by_category.items() if k != "all"}
         info["weights_file"] = path.name
         info["weights_bytes"] = path.stat().st_size
         variants[str(channels)] = info
@@ -251,6 +253,19 @@ def render_card(card: dict) -> str:
             f"{_fmt(t.get('roc_auc'))} | {t.get('n', 'n/a')} | {v['train_examples']} | {v['val_objects']} | "
             f"{v['best_epoch']} | {v['train_seconds']:.0f} | {v['weights_bytes'] / 1e6:.2f} |"
         )
+    lines += [
+        "",
+        "Test accuracy per object category (the test set is balanced overall, not per category):",
+        "",
+        "| channels | " + " | ".join(f"{c} acc (n)" for c in ("box", "cylinder", "other")) + " |",
+        "|---|---|---|---|",
+    ]
+    for key in sorted(card["variants"], key=int, reverse=True):
+        cats = card["variants"][key].get("test_by_category") or {}
+        cells = [f"{_fmt((cats.get(c) or {}).get('accuracy'))} ({(cats.get(c) or {}).get('n', 0)})" for c in ("box", "cylinder", "other")]
+        lines.append(f"| {key} | " + " | ".join(cells) + " |")
+    for note in card.get("notes", []):
+        lines += ["", note]
     lines.append("")
     return "\n".join(lines)
 
@@ -260,7 +275,7 @@ def _eval(args: argparse.Namespace) -> int:
 
     from vpenv.grasp.classifier import GraspClassifier
     from vpenv.grasp.dataset import SPLIT_CODES, load_dataset
-    from vpenv.grasp.training import evaluate_classifier
+    from vpenv.grasp.training import evaluate_by_category
 
     torch.set_num_threads(args.threads)
     data = load_dataset(args.data)
@@ -275,7 +290,9 @@ def _eval(args: argparse.Namespace) -> int:
     for channels in args.channels:
         path = Path(args.weights) / f"classifier_{channels}ch.pt"
         classifier = GraspClassifier.load(path, channels=channels)
-        m = evaluate_classifier(classifier, data["images"], data["labels"], test_idx)
+        by_category = evaluate_by_category(classifier, data, test_idx)
+        m = by_category.pop("all")
+        m["by_category"] = by_category
         m["test_objects"] = int(len(np.unique(data["object_index"][test_idx])))
         m["weights"] = str(path)
         results[str(channels)] = m

@@ -120,6 +120,17 @@ def evaluate_classifier(
     return binary_metrics(scores, labels[index])
 
 
+def evaluate_by_category(
+    classifier: GraspClassifier, data: dict[str, NDArray], index: NDArray[np.int64]
+) -> dict[str, Any]:
+    """Metrics on ``index`` overall (``"all"``) and per object category."""
+    out = {"all": evaluate_classifier(classifier, data["images"], data["labels"], index)}
+    categories = np.asarray(data["object_categories"])[data["object_index"][index]]
+    for category in sorted(set(categories.tolist())):
+        out[category] = evaluate_classifier(classifier, data["images"], data["labels"], index[categories == category])
+    return out
+
+
 def train_classifier(
     data: dict[str, NDArray],
     channels: int,
