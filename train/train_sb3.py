@@ -283,16 +283,23 @@ def build_eval_env(settings: TrainSettings, monitor_dir: str | None = None):
 
 
 def eval_env_kwargs(settings: TrainSettings) -> dict[str, Any]:
-    """Kwargs of the evaluation env: explicit, else the training env's (or the replay's) on ``test``."""
-    if settings.eval_env_kwargs is not None:
-        kwargs = dict(settings.eval_env_kwargs)
-    elif settings.env_id == REPLAY_ENV_ID:
+    """Kwargs of the evaluation env.
+
+    The training env's kwargs (for a replay: those of the live env it was recorded from) with
+    ``split="test"``, updated by the explicit ``eval_env_kwargs``; so the evaluation env has the
+    training env's spaces and detector unless told otherwise.
+    """
+    if settings.env_id == REPLAY_ENV_ID:
         from vpenv.envs.replay import ReplayData, replay_env_kwargs  # noqa: PLC0415
 
         kwargs = replay_env_kwargs(ReplayData.load(settings.env_kwargs["path"]), split="test")
     else:
-        kwargs = dict(settings.env_kwargs)
-        kwargs["split"] = "test"
+        kwargs = {**settings.env_kwargs, "split": "test"}
+    if settings.eval_env_kwargs is not None:
+        if settings.eval_env_id == REPLAY_ENV_ID:
+            kwargs = dict(settings.eval_env_kwargs)
+        else:
+            kwargs.update(settings.eval_env_kwargs)
     if settings.eval_env_id == LIVE_ENV_ID and kwargs.get("split", "train") == "train":
         print("warning: evaluating on the training split; pass eval_env_kwargs with split: test for held-out figures", file=sys.stderr)
     return kwargs
