@@ -129,3 +129,20 @@ def test_detector_without_classifier_only_samples():
         _box_view(), np.random.default_rng(0), np.array([0.03, 0, 0.09]), 0.08
     )
     assert det.num_found > 0 and det.candidates.scores is None and det.num_positives == 0
+
+
+def test_read_pcd_ascii_and_errors(tmp_path):
+    from vpenv.bench.detect import read_pcd
+
+    path = tmp_path / "c.pcd"
+    path.write_text(
+        "# .PCD v0.7\nVERSION 0.7\nFIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nCOUNT 1 1 1\nWIDTH 3\nHEIGHT 1\n"
+        "VIEWPOINT 0 0 0 1 0 0 0\nPOINTS 3\nDATA ascii\n0.1 0.2 0.3\n0.4 0.5 0.6\nnan nan nan\n"
+    )
+    np.testing.assert_allclose(read_pcd(path), [[0.1, 0.2, 0.3], [0.4, 0.5, 0.6]])
+    binary = tmp_path / "b.pcd"
+    binary.write_text("FIELDS x y z\nDATA binary\n")
+    with pytest.raises(ValueError, match="only ASCII"):
+        read_pcd(binary)
+    with pytest.raises(ValueError, match="not found"):
+        read_pcd(tmp_path / "none.pcd")

@@ -25,10 +25,10 @@ def parse(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--out", default="vpenv/assets")
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--max-per-set", type=int, default=200)
-    parser.add_argument("--views-per-object", type=int, default=4)
+    parser.add_argument("--max-per-set", type=int, default=100)
+    parser.add_argument("--views-per-object", type=int, default=8)
     parser.add_argument("--test-views-per-object", type=int, default=3)
-    parser.add_argument("--max-per-class", type=int, default=10)
+    parser.add_argument("--max-per-class", type=int, default=12)
     parser.add_argument("--epochs", type=int, default=8)
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--default-channels", type=int, default=None, choices=[15, 12, 3])
@@ -41,7 +41,7 @@ def run(args: argparse.Namespace) -> int:
             "detector", "generate", "--out", args.data, "--objects", "boxes,cylinders,pybullet",
             "--max-per-set", str(args.max_per_set), "--views-per-object", str(args.views_per_object),
             "--test-views-per-object", str(args.test_views_per_object), "--max-per-class", str(args.max_per_class),
-            "--workers", str(args.workers), "--seed", str(args.seed),
+            "--num-samples", "100", "--workers", str(args.workers), "--seed", str(args.seed),
         ])
         if code:
             return code

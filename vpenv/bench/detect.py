@@ -50,6 +50,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--roi-radius", type=float, default=0.08, help="workspace ball, m (default: 0.08)")
     parser.add_argument("--channels", type=int, default=None, choices=[15, 12, 3], help="classifier variant (default: the shipped default)")
     parser.add_argument("--weights", default=None, help="classifier weights file (default: the shipped default)")
+    parser.add_argument("--precision", default="float32", choices=["float32", "bfloat16"], help="classifier inference precision (default: float32)")
     parser.add_argument("--threads", type=int, default=1, help="torch threads (default: 1)")
     parser.add_argument("--device", default="cpu", help="classifier device: cpu, cuda or auto (default: cpu)")
     parser.add_argument("--seed", type=int, default=0)
@@ -94,8 +95,8 @@ def _classifier(args: argparse.Namespace):
     from vpenv.grasp.classifier import GraspClassifier, load_default_classifier
 
     if args.weights:
-        return GraspClassifier.load(args.weights, channels=args.channels, device=args.device)
-    return load_default_classifier(args.channels, device=args.device)
+        return GraspClassifier.load(args.weights, channels=args.channels, device=args.device, precision=args.precision)
+    return load_default_classifier(args.channels, device=args.device, precision=args.precision)
 
 
 def _box_scene_figures(args: argparse.Namespace) -> dict:
@@ -215,11 +216,11 @@ def run(args: argparse.Namespace) -> int:
     import torch
 
     torch.set_num_threads(args.threads)
-    results: dict = {"threads": args.threads, "repeats": args.repeats, "device": args.device, "torch_threads": torch.get_num_threads()}
+    results: dict = {"precision": args.precision, "threads": args.threads, "repeats": args.repeats, "device": args.device, "torch_threads": torch.get_num_threads()}
     if args.cloud:
         results["cloud_mode"] = _cloud_figures(args)
         c = results["cloud_mode"]
-        print(f"cloud {c['cloud']}: {c['points']} points, {c['classifier_channels']}-channel classifier, {args.threads} thread(s)")
+        print(f"cloud {c['cloud']}: {c['points']} points, {c['classifier_channels']}-channel classifier ({args.precision}), {args.threads} thread(s)")
         print(f"{'samples':>7} {'candidates':>10} {'hand search s':>13} {'GPD':>6} {'full s':>7} {'GPD':>6} {'x faster (search/full)':>22}")
         for samples, row in c["runs"].items():
             ref = row.get("gpd_reference", {})
@@ -234,7 +235,7 @@ def run(args: argparse.Namespace) -> int:
         s = results["scene_mode"]
         print(
             f"box view {s['scene']['image'][0]}x{s['scene']['image'][1]} from {s['scene']['distance_m']} m: render {s['render_ms']:.1f} ms, "
-            f"cloud {s['cloud_ms']:.1f} ms ({s['cloud_points']} points); classifier {s['classifier_channels']} channels"
+            f"cloud {s['cloud_ms']:.1f} ms ({s['cloud_points']} points); classifier {s['classifier_channels']} channels ({args.precision})"
         )
         for mode in ("full", "near_target"):
             m = s[mode]
