@@ -195,3 +195,19 @@ def test_bad_params_and_records():
     empty = MapRecords.empty()
     with pytest.raises(ValueError, match="without objects"):
         ViewpointMaps.from_records(empty)
+
+
+def test_cli_fit_and_plot(tmp_path, capsys):
+    from vpenv.cli import main
+
+    records = _records(np.random.default_rng(9), n=1500)
+    records.save(tmp_path / "r.records.npz")
+    assert main(["maps", "fit", str(tmp_path / "r.records.npz"), "--out", str(tmp_path / "m.npz"), "--normalisation", "raw"]) == 0
+    vm = ViewpointMaps.load(tmp_path / "m.npz")
+    assert vm.params.normalisation == "raw"
+    card = (tmp_path / "m.md").read_text()
+    assert "normalisation: `raw`" in card and "| tp_minus_fp |" in card
+    assert main(["maps", "plot", str(tmp_path / "m.npz"), str(tmp_path / "m.npz"), "--out", str(tmp_path / "fig.png")]) == 0
+    assert (tmp_path / "fig.png").stat().st_size > 10_000
+    assert "best TP-FP view" in capsys.readouterr().out
+    assert main(["maps"]) == 2

@@ -38,8 +38,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     b.add_argument("--image-size", default="320x240", help="depth image WxH (default: 320x240)")
     b.add_argument("--num-samples", type=int, default=200, help="candidate-sampler samples per view (default: 200)")
     b.add_argument("--noise", default="none", choices=["none", "gaussian"], help="depth noise (default: none, as the env)")
+    b.add_argument("--classifier", default=None, help="classifier weights file (default: the shipped asset)")
     b.add_argument("--exposure-grasps", type=int, default=64, help="ground-truth grasps per object for exposure (default: 64)")
-    b.add_argument("--out", required=True, help="maps file to write (.npz); records go to OUT with suffix .records.npz")
+    b.add_argument("--out", required=True, help="maps file to write (.npz); a card goes beside it (.md)")
+    b.add_argument("--records", default=None, help="records file (default: OUT with suffix .records.npz)")
+    b.add_argument("--parts", default=None, help="folder of per-object partial results (default: OUT.parts)")
     b.add_argument("--no-progress", action="store_true", help="no progress bar")
     _add_map_params(b)
     f = sub.add_parser("fit", help="build maps from a records file (other bandwidth / normalisation)")
@@ -59,6 +62,12 @@ def records_path(out: str | Path) -> Path:
     return out.with_name(stem + ".records.npz")
 
 
+def card_path(out: str | Path) -> Path:
+    """The card written beside a maps file (``maps.npz`` -> ``maps.md``)."""
+    out = Path(out)
+    return out.with_name((out.name[:-4] if out.name.endswith(".npz") else out.name) + ".md")
+
+
 def _params(args: argparse.Namespace):
     from vpenv.maps.maps import MapParams
 
@@ -75,6 +84,7 @@ def _print_maps(vm, path: Path) -> None:
 
 def _build(args: argparse.Namespace) -> int:
     from vpenv.maps.build import BuildConfig, build_records, parts_dir
+    from vpenv.maps.card import write_card
     from vpenv.maps.maps import ViewpointMaps
 
     try:
@@ -85,28 +95,37 @@ def _build(args: argparse.Namespace) -> int:
     config = BuildConfig(
         object_set=args.object_set, sampler=args.sampler, views=args.views, seed=args.seed,
         max_objects=args.max_objects, width=width, height=height, num_samples=args.num_samples,
-        noise=args.noise, exposure_grasps=args.exposure_grasps,
+        noise=args.noise, exposure_grasps=args.exposure_grasps, classifier=args.classifier,
     )
     params = _params(args)
     out = Path(args.out)
     start = time.perf_counter()
-    records, stats = build_records(config, parts_dir(out), workers=args.workers, progress=not args.no_progress)
+    parts = Path(args.parts) if args.parts else parts_dir(out)
+    rec_path = Path(args.records) if args.records else records_path(out)
+    records, stats = build_records(config, parts, workers=args.workers, progress=not args.no_progress)
     records.meta["command"] = (
         f"vpenv maps build --object-set {shlex.quote(args.object_set)} --sampler {args.sampler} --views {args.views} "
         f"--max-objects {args.max_objects} --seed {args.seed} --workers {args.workers} --image-size {args.image_size} "
         f"--num-samples {args.num_samples} --noise {args.noise} --exposure-grasps {args.exposure_grasps} "
         f"--normalisation {args.normalisation} --out {shlex.quote(str(out))}"
+        + (f" --classifier {shlex.quote(args.classifier)}" if args.classifier else "")
+        + (f" --records {shlex.quote(args.records)}" if args.records else "")
+        + (f" --parts {shlex.quote(args.parts)}" if args.parts else "")
     )
     records.meta["collect_minutes"] = round(stats["seconds"] / 60.0, 2)
+    records.meta["worker_minutes"] = round(stats["worker_seconds"] / 60.0, 2)
     records.meta["workers"] = stats["workers"]
-    records.save(records_path(out))
+    records.meta["object_names"] = [str(n) for n in records.object_names]
+    records.save(rec_path)
     vm = ViewpointMaps.from_records(records, params)
     vm.info["build_minutes"] = round((time.perf_counter() - start) / 60.0, 2)
     vm.save(out)
-    print(f"objects: {stats['objects']} ({stats['skipped']} resumed from {parts_dir(out)}), "
+    card = write_card(vm, card_path(out), records.summary())
+    print(f"objects: {stats['objects']} ({stats['skipped']} resumed from {parts}), "
           f"collected in {stats['seconds'] / 60:.1f} min on {stats['workers']} worker(s)")
-    print(f"records: {records_path(out)} {records.summary()}")
+    print(f"records: {rec_path} {records.summary()}")
     _print_maps(vm, out)
+    print(f"card: {card}")
     return 0
 
 
@@ -114,8 +133,12 @@ def _fit(args: argparse.Namespace) -> int:
     from vpenv.maps.data import MapRecords
     from vpenv.maps.maps import ViewpointMaps
 
-    vm = ViewpointMaps.from_records(MapRecords.load(args.records), _params(args))
+    from vpenv.maps.card import write_card
+
+    records = MapRecords.load(args.records)
+    vm = ViewpointMaps.from_records(records, _params(args))
     _print_maps(vm, vm.save(args.out))
+    print(f"card: {write_card(vm, card_path(args.out), records.summary())}")
     return 0
 
 

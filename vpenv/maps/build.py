@@ -51,9 +51,11 @@ class BuildConfig:
         num_samples: candidate-sampler samples per view.
         noise: depth-camera noise model name.
         exposure_grasps: ground-truth grasps per object used for exposure.
+        exposure_samples: sampler samples per round when drawing those on the mesh surface.
         object_margin: candidates whose grasp centre lies farther than this (m) outside the
             object's bounding box are dropped (grasps on the table are not the object's).
         channels: classifier channel variant (``None`` = the shipped default).
+        classifier: a classifier weights file instead of the shipped one (``None``).
         set_seed: seed of the object set.
     """
 
@@ -70,8 +72,10 @@ class BuildConfig:
     num_samples: int = 200
     noise: str = "none"
     exposure_grasps: int = 64
+    exposure_samples: int = 100
     object_margin: float = 0.01
     channels: int | None = None
+    classifier: str | None = None
     set_seed: int = 0
 
     def __post_init__(self) -> None:
@@ -85,8 +89,8 @@ class BuildConfig:
         lo, hi = self.distance
         if not 0 < lo <= hi:
             raise ValueError(f"distance must be (min, max) with 0 < min <= max, got {self.distance}")
-        if self.exposure_grasps < 1 or self.num_samples < 1:
-            raise ValueError("exposure_grasps and num_samples must be positive")
+        if min(self.exposure_grasps, self.exposure_samples, self.num_samples) < 1:
+            raise ValueError("exposure_grasps, exposure_samples and num_samples must be positive")
         object.__setattr__(self, "distance", (float(lo), float(hi)))
         object.__setattr__(self, "elevations_deg", tuple(float(e) for e in self.elevations_deg))
 
@@ -127,7 +131,7 @@ class ObjectCollector:
     """Renders and detects on one object at a time (one per worker process)."""
 
     def __init__(self, config: BuildConfig) -> None:
-        from vpenv.grasp.classifier import load_default_classifier
+        from vpenv.grasp.classifier import GraspClassifier, load_default_classifier
         from vpenv.grasp.detector import GraspDetector
         from vpenv.grasp.hand import HandGeometry
         from vpenv.grasp.sampler import CandidateSampler, SamplerParams
@@ -137,7 +141,12 @@ class ObjectCollector:
         self.hand = HandGeometry()
         params = SamplerParams(num_samples=config.num_samples, hand_axis=config.sampler)
         self.sampler = CandidateSampler(self.hand, params)
-        self.detector = GraspDetector(self.sampler, load_default_classifier(config.channels))
+        self.exposure_sampler = CandidateSampler(self.hand, SamplerParams(num_samples=config.exposure_samples, hand_axis=config.sampler))
+        if config.classifier is None:
+            classifier = load_default_classifier(config.channels)
+        else:
+            classifier = GraspClassifier.load(config.classifier, channels=config.channels)
+        self.detector = GraspDetector(self.sampler, classifier)
         self.camera = DepthCamera(CameraIntrinsics(width=config.width, height=config.height), noise=config.noise)
         self.grid = view_grid(config.elevations_deg, config.azimuths)
 
@@ -148,7 +157,7 @@ class ObjectCollector:
         surface = ground_truth.surface_cloud()
         found: list = []
         for _ in range(4):  # a few rounds in case one draw yields too few true grasps
-            candidates = self.sampler.sample(surface, rng)
+            candidates = self.exposure_sampler.sample(surface, rng)
             if len(candidates):
                 labels = np.asarray(ground_truth.label(candidates), dtype=bool)
                 found.append(candidates.subset(labels))
@@ -166,6 +175,7 @@ class ObjectCollector:
 
         cfg = self.config
         rng = np.random.default_rng([cfg.seed, int(object_index)])
+        start = time.perf_counter()
         det: dict[str, list] = {k: [] for k in ("theta", "phi", "score", "label", "view")}
         exp: dict[str, list] = {"theta": [], "phi": []}
         with Scene() as scene:
@@ -221,7 +231,7 @@ class ObjectCollector:
             object_names=[model.name],
             object_views=[cfg.views],
             object_gt_grasps=[len(gt_grasps)],
-            meta={"category": model.category},
+            meta={"category": model.category, "seconds": time.perf_counter() - start},
         )
 
 
@@ -322,5 +332,7 @@ def build_records(
         "config": config.to_dict(),
     }
     records = MapRecords.concatenate(loaded, meta=meta)
-    stats = {"objects": len(models), "skipped": len(models) - len(todo), "collected": len(todo), "seconds": seconds, "workers": int(workers)}
+    worker_seconds = float(sum(r.meta.get("seconds", 0.0) for r in loaded))
+    stats = {"objects": len(models), "skipped": len(models) - len(todo), "collected": len(todo), "seconds": seconds,
+             "worker_seconds": worker_seconds, "workers": int(workers)}
     return records, stats

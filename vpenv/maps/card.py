@@ -1,0 +1,56 @@
+"""Cards (``.md``) that say how a viewpoint-map file was made."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Any
+
+from vpenv.maps.maps import MAP_NAMES, ViewpointMaps
+
+
+def card_text(vm: ViewpointMaps, records_summary: dict[str, Any] | None = None, title: str | None = None) -> str:
+    """Markdown card: command, seed, objects, views, detections, minutes, parameters, best views."""
+    info = vm.info
+    config = info.get("config", {})
+    p = vm.params
+    lines = [
+        f"# {title or 'Viewpoint maps: ' + vm.label()}",
+        "",
+        f"- command: `{info.get('command', '(not recorded)')}`",
+        f"- seed: {config.get('seed', '?')}; object set `{config.get('object_set', '?')}` (training split), "
+        f"sampler (hand axis) `{info.get('sampler', '?')}`",
+        f"- objects: {info.get('objects')} ({', '.join(info.get('object_names', [])) or 'names in the records file'})",
+        f"- views: {info.get('views')} in total ({config.get('views', '?')} per object, drawn from "
+        f"{len(config.get('elevations_deg', []))} elevations {config.get('elevations_deg', '?')} deg x "
+        f"{config.get('azimuths', '?')} azimuths; camera {config.get('distance', '?')} m from the object's centre, "
+        f"{config.get('width', '?')}x{config.get('height', '?')} px, noise `{config.get('noise', '?')}`, "
+        f"{config.get('num_samples', '?')} sampler samples per view)",
+        f"- detections (positives, score > {p.score_threshold:g}): {info.get('detections')}, of which true: "
+        f"{info.get('true_positives')}; candidates scored: {info.get('candidates')}; exposure records: "
+        f"{info.get('exposure_records')} ({config.get('exposure_grasps', '?')} ground-truth grasps per object x views)",
+        f"- collection time: {info.get('collect_minutes', '?')} min wall on {info.get('workers', '?')} worker process(es) "
+        f"(2 shared CPU cores, niced; {info.get('worker_minutes', '?')} worker-minutes summed over objects, "
+        "resumed parts included)",
+        f"- normalisation: `{p.normalisation}`"
+        + (" (each object's densities divided by its exposure density, floor "
+           f"{p.exposure_floor:g} x uniform, then averaged over objects)" if p.normalisation == "exposure"
+           else " (the paper's raw densities per view, averaged over objects)"),
+        f"- grid: {p.resolution:g} rad; smoothing: Gaussian on angular distance, sigma {p.bandwidth:.4f} rad "
+        f"(variance {p.bandwidth ** 2:.3f}); accuracy map 0 below {p.accuracy_support:g} of the peak detection density",
+    ]
+    if records_summary:
+        lines.append(f"- records summary: {records_summary}")
+    lines += ["", "| map | best view (theta, phi) rad | value |", "|---|---|---|"]
+    for name in MAP_NAMES:
+        t, ph, v = vm.best_view(name)
+        lines.append(f"| {name} | ({t:.2f}, {ph:.2f}) | {v:.4g} |")
+    lines += ["", "Load with `vpenv.maps.ViewpointMaps.load(path)`; plot with `vpenv maps plot FILE --out fig.png`.", ""]
+    return "\n".join(lines)
+
+
+def write_card(vm: ViewpointMaps, path: str | os.PathLike, records_summary: dict[str, Any] | None = None) -> Path:
+    """Write :func:`card_text` to ``path``."""
+    path = Path(path)
+    path.write_text(card_text(vm, records_summary))
+    return path
