@@ -54,3 +54,25 @@ def test_workers_do_not_change_the_replay(live_replay):
         np.testing.assert_array_equal(parallel.observations[key], value)
     for key, value in live_replay.outcomes.items():
         np.testing.assert_array_equal(parallel.outcomes[key], value)
+
+
+def test_time_budget_keeps_a_contiguous_prefix():
+    data = collect_replay(TRAIN_SMALL, episodes=6, seed=3, chunk_size=1, time_budget_s=1e-3, show_progress=False)
+    assert data.num_episodes == 1 and data.card["episodes"] == 1 and data.card["episodes_requested"] == 6
+    assert data.episode_seeds.tolist() == [3]
+
+
+def test_replay_command_build_and_info(tmp_path, capsys):
+    from vpenv.cli import main
+
+    out = tmp_path / "r.npz"
+    kwargs = [f"{k}:{list(v) if isinstance(v, tuple) else v}" for k, v in TRAIN_SMALL.items()]
+    assert main(["replay", "build", "--out", str(out), "--episodes", "1", "--no-progress", "--env-kwargs", *kwargs]) == 0
+    card = ReplayData.load(out).card
+    assert card["command"].startswith("vpenv replay build") and card["env_kwargs"]["num_views"] == 6
+    capsys.readouterr()
+    assert main(["replay", "info", str(out), "--steps-per-second", "50"]) == 0
+    printed = capsys.readouterr().out
+    assert '"episodes": 1' in printed and "steps/s" in printed
+    with pytest.raises(ValueError, match="training objects only"):
+        main(["replay", "build", "--out", str(out), "--episodes", "1", "--env-kwargs", "split:test"])

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import shlex
 import sys
 from pathlib import Path
 
@@ -35,12 +36,27 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     build.add_argument("--episodes", type=int, default=200)
     build.add_argument("--seed", type=int, default=0, help="episode i is reset with seed SEED + i")
     build.add_argument("--workers", type=int, default=1, help="processes (spawn); results do not depend on it")
+    build.add_argument("--chunk-size", type=int, default=10, help="episodes per work unit (default: 10)")
+    build.add_argument("--max-minutes", type=float, default=None, help="start no new chunk after this long; keep what is done")
     build.add_argument("--config", default=None, help="take the env kwargs from this train config's ViewpointGrasp-v0 section")
     build.add_argument("--env-kwargs", nargs="*", default=None, metavar="KEY:VALUE", help="env kwargs (override the config's)")
     build.add_argument("--no-progress", action="store_true")
     info = sub.add_parser("info", help="print a replay's card and summary")
     info.add_argument("path")
     info.add_argument("--steps-per-second", type=int, default=0, metavar="STEPS", help="also time STEPS replay steps")
+
+
+def _build_command(args: argparse.Namespace) -> str:
+    """The ``vpenv replay build`` command line equivalent to ``args`` (for the card)."""
+    parts = ["vpenv", "replay", "build", "--out", args.out, "--episodes", str(args.episodes), "--seed", str(args.seed),
+             "--workers", str(args.workers), "--chunk-size", str(args.chunk_size)]
+    if args.max_minutes is not None:
+        parts += ["--max-minutes", str(args.max_minutes)]
+    if args.config:
+        parts += ["--config", args.config]
+    if args.env_kwargs:
+        parts += ["--env-kwargs", *args.env_kwargs]
+    return " ".join(shlex.quote(p) for p in parts)
 
 
 def _build(args: argparse.Namespace) -> int:
@@ -56,8 +72,16 @@ def _build(args: argparse.Namespace) -> int:
         env_kwargs.update(config[LIVE_ENV_ID].get("env_kwargs") or {})
     env_kwargs.update(_kwargs(args.env_kwargs))
     env_kwargs["split"] = env_kwargs.get("split", "train")
-    data = collect_replay(env_kwargs, episodes=args.episodes, seed=args.seed, workers=args.workers, show_progress=not args.no_progress)
-    data.card["command"] = "vpenv " + " ".join(sys.argv[1:])
+    data = collect_replay(
+        env_kwargs,
+        episodes=args.episodes,
+        seed=args.seed,
+        workers=args.workers,
+        chunk_size=args.chunk_size,
+        show_progress=not args.no_progress,
+        time_budget_s=None if args.max_minutes is None else 60.0 * args.max_minutes,
+    )
+    data.card["command"] = _build_command(args)
     path = data.save(args.out)
     print(json.dumps(data.card, indent=2))
     print(f"wrote {path} ({Path(path).stat().st_size / 1e6:.2f} MB, {data.num_episodes} episodes x {data.num_views} views)")

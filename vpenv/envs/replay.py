@@ -15,6 +15,7 @@ Storage is one ``.npz`` (no pickle): ``obs__<key>`` ``(N, ...)`` arrays, ``outco
 
 from __future__ import annotations
 
+import itertools
 import json
 import multiprocessing
 import os
@@ -430,10 +431,14 @@ def collect_replay(
     env_id: str = "ViewpointGrasp-v0",
     chunk_size: int = 10,
     show_progress: bool = True,
+    time_budget_s: float | None = None,
 ) -> ReplayData:
-    """Record ``episodes`` live episodes of ``env_id`` on its *training* split.
+    """Record up to ``episodes`` live episodes of ``env_id`` on its *training* split.
 
     Episode ``i`` is reset with seed ``seed + i``, so the result does not depend on ``workers``.
+    Work goes in chunks of ``chunk_size`` episodes; with ``time_budget_s`` no new chunk starts
+    once the budget is spent, and the replay holds the episodes done by then (always the
+    seeds ``seed .. seed + n - 1``; the card says how many).
 
     Raises:
         ValueError: if ``env_kwargs`` asks for any split other than ``"train"`` (the replay must
@@ -447,9 +452,15 @@ def collect_replay(
         raise ValueError("a replay needs action_type='discrete'")
     if episodes < 1 or workers < 1 or chunk_size < 1:
         raise ValueError(f"episodes, workers and chunk_size must be >= 1, got {episodes}, {workers}, {chunk_size}")
+    if time_budget_s is not None and time_budget_s <= 0:
+        raise ValueError(f"time_budget_s must be positive, got {time_budget_s}")
     seeds = [seed + i for i in range(episodes)]
     chunks = [seeds[i : i + chunk_size] for i in range(0, episodes, chunk_size)]
     start = time.perf_counter()
+
+    def out_of_time() -> bool:
+        return time_budget_s is not None and time.perf_counter() - start >= time_budget_s
+
     from tqdm.auto import tqdm  # noqa: PLC0415
 
     bar = tqdm(total=episodes, desc="replay episodes", unit="ep", disable=not show_progress)
@@ -458,31 +469,42 @@ def collect_replay(
         env = gym.make(env_id, **env_kwargs)
         try:
             for chunk in chunks:
+                if results and out_of_time():
+                    break
                 results.append(collect_replay_from_env(env, chunk, progress=bar.update))
         finally:
             env.close()
     else:
         ctx = multiprocessing.get_context("spawn")
         with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
-            futures = [pool.submit(_collect_chunk, env_id, env_kwargs, chunk) for chunk in chunks]
-            for future, chunk in zip(futures, chunks):
-                results.append(future.result())
-                bar.update(len(chunk))
+            pending = iter(chunks)
+            in_flight = [pool.submit(_collect_chunk, env_id, env_kwargs, c) for c in itertools.islice(pending, workers)]
+            while in_flight:
+                result = in_flight.pop(0).result()  # in submission order: the seeds stay contiguous
+                results.append(result)
+                bar.update(result[0].num_episodes)
+                if not out_of_time():
+                    in_flight += [pool.submit(_collect_chunk, env_id, env_kwargs, c) for c in itertools.islice(pending, 1)]
     bar.close()
     wall = time.perf_counter() - start
     data = ReplayData.concatenate([r[0] for r in results])
     view_seconds = sum(r[1] for r in results)
+    evaluated = int((data.observations["action_mask"] > 0.5).sum())
+    done = data.num_episodes
     data.card = {
         "kind": "vpenv replay (DESIGN.md 8b): live episodes with every view's outcome",
         "env_id": env_id,
         "env_kwargs": env_kwargs,
         "split": "train",
-        "episodes": episodes,
+        "episodes": done,
+        "episodes_requested": episodes,
         "seed": seed,
-        "episode_seeds": f"{seed}..{seed + episodes - 1}",
+        "episode_seeds": f"{seed}..{seed + done - 1}",
         "workers": workers,
+        "time_budget_s": time_budget_s,
         "wall_time_s": round(wall, 2),
-        "ms_per_view_evaluation": round(1000.0 * view_seconds / (episodes * data.num_views), 2),
+        "views_evaluated": evaluated,
+        "ms_per_view_evaluation": round(1000.0 * view_seconds / max(evaluated, 1), 2),
         "vpenv_version": __version__,
         "created_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
         "summary": data.summary(),
