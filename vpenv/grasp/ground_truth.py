@@ -1,0 +1,301 @@
+"""Mesh-based ground truth for grasp candidates (GPD's full antipodal test; DESIGN.md section 6).
+
+A candidate is a true grasp when, at its exact pose,
+
+1. the hand (palm and both fingers, as boxes) holds no point of the object's densely sampled
+   surface and is not buried inside the solid (checked at probe points with the sign of the
+   nearest surface point's outward normal);
+2. no corner of the hand lies below the table;
+3. the closing region holds object points no wider than the hand's aperture, and there are at
+   least ``min_viable`` points near each finger (within ``extremal_band`` of that side's extreme
+   along the closing axis) whose outward normals lie inside the friction cone of the direction
+   towards that finger, with the two sides' viable points overlapping along the approach and
+   the hand axis (GPD ``Antipodal::evaluateGrasp``, ``FULL_GRASP``).
+
+The surface is sampled and indexed (cKDTree) once per mesh, in the mesh's own frame; the
+object's pose is a separate, settable transform, so one instance serves every episode of an
+object. Labelling is vectorised over (grasp, nearby surface point) pairs.
+
+Hand boxes in the hand frame (x approach, y closing, z hand axis, origin at the palm centre):
+fingers ``0 <= x <= hand_depth``, ``inner/2 <= |y| <= outer/2``; palm
+``-palm_thickness <= x <= 0``, ``|y| <= outer/2``; closing region ``0 < x < hand_depth``,
+``|y| < inner/2``; all within ``|z| < hand_height`` (the height the sampler crops to).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import trimesh
+from numpy.typing import ArrayLike, NDArray
+from scipy.spatial import cKDTree
+
+from vpenv.grasp.grasps import GraspSet
+from vpenv.grasp.hand import HandGeometry
+from vpenv.pointcloud import PointCloud
+
+FloatArray = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class GroundTruthParams:
+    """Ground-truth settings.
+
+    Attributes:
+        surface_spacing: target distance between surface samples (m).
+        friction_deg: half-angle of the friction cone (deg).
+        extremal_band: points within this distance of a side's extreme count as contacts (m).
+        min_viable: viable contact points needed on each side.
+        table_z: height of the table top (m).
+        table_collision: reject hands reaching below ``table_z``.
+        palm_thickness: depth of the palm box behind the fingers' base (m).
+        seed: seed of the surface sampling (the sample set is part of the ground truth).
+        max_group: grasps per batch (bounds the memory of the (grasp, point) pairs).
+        contact_tolerance: a surface point counts as inside the palm or a finger only when it
+            is deeper than this inside (m); touching is not colliding, and surface samples lie
+            on the same planes as the sampler's points, so exact contact would flip at random.
+    """
+
+    surface_spacing: float = 0.0015
+    friction_deg: float = 20.0
+    extremal_band: float = 0.003
+    min_viable: int = 6
+    table_z: float = 0.0
+    table_collision: bool = True
+    palm_thickness: float = 0.01
+    seed: int = 0
+    max_group: int = 64
+    contact_tolerance: float = 0.0005
+
+    def __post_init__(self) -> None:
+        for name in ("surface_spacing", "extremal_band", "palm_thickness"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"GroundTruthParams.{name} must be positive, got {getattr(self, name)}")
+        if not 0 < self.friction_deg < 90:
+            raise ValueError(f"friction_deg must be in (0, 90), got {self.friction_deg}")
+        if not isinstance(self.min_viable, (int, np.integer)) or self.min_viable < 1:
+            raise ValueError(f"min_viable must be a positive integer, got {self.min_viable!r}")
+        if not self.contact_tolerance >= 0:
+            raise ValueError(f"contact_tolerance must be >= 0, got {self.contact_tolerance}")
+        if not isinstance(self.max_group, (int, np.integer)) or self.max_group < 1:
+            raise ValueError(f"max_group must be a positive integer, got {self.max_group!r}")
+
+
+@dataclass
+class LabelDetails:
+    """Per-grasp reasons behind :meth:`MeshGroundTruth.label` (all ``(N,)``)."""
+
+    collision: NDArray[np.bool_]  # surface points inside the palm or a finger
+    buried: NDArray[np.bool_]  # a hand probe lies inside the solid
+    table: NDArray[np.bool_]  # a hand corner lies below the table
+    closing_points: NDArray[np.int64]  # surface points in the closing region
+    width: FloatArray  # extent of those points along the closing axis (NaN if none)
+    viable_left: NDArray[np.int64]  # overlapping viable contacts on the -y side
+    viable_right: NDArray[np.int64]  # ... and on the +y side
+    label: NDArray[np.bool_]
+
+
+def _surface_samples(mesh: trimesh.Trimesh, spacing: float, seed: int) -> tuple[FloatArray, FloatArray]:
+    """About one surface sample per ``spacing``-sized voxel, with its face's outward normal.
+
+    Random area-weighted samples (twice as many as needed) thinned to the first sample in each
+    occupied voxel: as even as Poisson-disk sampling for this purpose, at a fraction of its cost.
+    """
+    area = float(mesh.area)
+    if not area > 0:
+        raise ValueError("the mesh has no surface area")
+    count = int(math.ceil(2.0 * area / (spacing * spacing)))
+    points, faces = trimesh.sample.sample_surface(mesh, count, seed=seed)
+    keys = np.floor((points - points.min(axis=0)) / spacing).astype(np.int64)
+    dims = keys.max(axis=0) + 1
+    flat = (keys[:, 0] * dims[1] + keys[:, 1]) * dims[2] + keys[:, 2]
+    _, first = np.unique(flat, return_index=True)
+    normals = np.asarray(mesh.face_normals, dtype=np.float64)[faces[first]]
+    return np.asarray(points[first], dtype=np.float64), normals
+
+
+class MeshGroundTruth:
+    """Geometric ground-truth labels of grasps on one object mesh.
+
+    Args:
+        mesh: the object's mesh in its own frame (metres).
+        hand: hand geometry of the candidates.
+        params: :class:`GroundTruthParams`.
+        pose: object-to-world transform (4x4); change it with :meth:`set_pose`.
+    """
+
+    def __init__(
+        self,
+        mesh: trimesh.Trimesh,
+        hand: HandGeometry | None = None,
+        params: GroundTruthParams | None = None,
+        pose: ArrayLike | None = None,
+    ) -> None:
+        if not isinstance(mesh, trimesh.Trimesh):
+            raise TypeError(f"mesh must be a trimesh.Trimesh, got {type(mesh).__name__}")
+        if len(mesh.faces) == 0:
+            raise ValueError("the mesh has no faces")
+        self.hand = HandGeometry() if hand is None else hand
+        self.params = GroundTruthParams() if params is None else params
+        self.mesh = mesh
+        self._points, self._normals = _surface_samples(mesh, self.params.surface_spacing, self.params.seed)
+        self._tree = cKDTree(self._points)
+        self._points32 = self._points.astype(np.float32)
+        self._normals32 = self._normals.astype(np.float32)
+        self.set_pose(np.eye(4) if pose is None else pose)
+        h, p = self.hand, self.params
+        # Radius around the hand box's centre that contains the whole hand.
+        self._hand_centre_x = 0.5 * (h.hand_depth - p.palm_thickness)
+        half = np.array([0.5 * (h.hand_depth + p.palm_thickness), 0.5 * h.outer_diameter, h.hand_height])
+        self._hand_radius = float(np.linalg.norm(half))
+        # Probes for "buried in the solid": along the middle of each finger and of the palm.
+        xs = np.array([0.2, 0.5, 0.8]) * h.hand_depth
+        y_f = 0.5 * (h.inner_diameter + h.finger_width)
+        fingers = [(x, sy * y_f, 0.0) for x in xs for sy in (-1.0, 1.0)]
+        palm = [(-0.5 * p.palm_thickness, y, 0.0) for y in np.linspace(-0.5, 0.5, 5) * (h.outer_diameter - h.finger_width)]
+        self._probes = np.array(fingers + palm)
+        corners = np.array(np.meshgrid([-p.palm_thickness, h.hand_depth], [-0.5, 0.5], [-1.0, 1.0], indexing="ij"))
+        corners = corners.reshape(3, -1).T
+        corners[:, 1] *= h.outer_diameter
+        corners[:, 2] *= h.hand_height
+        self._corners = corners
+
+    # ------------------------------------------------------------------ pose and surface
+    @property
+    def pose(self) -> FloatArray:
+        """Object-to-world transform."""
+        return self._pose.copy()
+
+    def set_pose(self, pose: ArrayLike) -> None:
+        """Move the object (the surface samples and index are reused)."""
+        pose = np.asarray(pose, dtype=np.float64)
+        if pose.shape != (4, 4) or not np.all(np.isfinite(pose)):
+            raise ValueError(f"pose must be a finite 4x4 matrix, got shape {pose.shape}")
+        rot = pose[:3, :3]
+        if not np.allclose(rot.T @ rot, np.eye(3), atol=1e-6) or np.linalg.det(rot) < 0:
+            raise ValueError("pose must be a rigid transform")
+        self._pose = pose.copy()
+        self._pose_inv = np.linalg.inv(pose)
+
+    @property
+    def num_surface_points(self) -> int:
+        return len(self._points)
+
+    def surface_cloud(self) -> PointCloud:
+        """World-frame surface samples with *outward* normals.
+
+        The sampler uses a cloud's normals as given, so candidates sampled on this cloud
+        approach from outside the object. ``camera_position`` is set to the mesh's centroid:
+        there is no single camera, and every normal faces away from the object's middle.
+        """
+        rot, pos = self._pose[:3, :3], self._pose[:3, 3]
+        points = self._points @ rot.T + pos
+        normals = self._normals @ rot.T
+        centre = np.asarray(self.mesh.centroid, dtype=np.float64) @ rot.T + pos
+        return PointCloud(points, normals, centre)
+
+    # ------------------------------------------------------------------ labels
+    def label(self, grasps: GraspSet) -> NDArray[np.bool_]:
+        """``(N,)`` bool: which grasps are true grasps on this mesh."""
+        return self.label_details(grasps).label
+
+    def label_details(self, grasps: GraspSet) -> LabelDetails:
+        """Labels with the reason for each (collision, table, width, viable contacts)."""
+        if not isinstance(grasps, GraspSet):
+            raise TypeError(f"grasps must be a GraspSet, got {type(grasps).__name__}")
+        n = len(grasps)
+        details = LabelDetails(
+            collision=np.zeros(n, bool),
+            buried=np.zeros(n, bool),
+            table=np.zeros(n, bool),
+            closing_points=np.zeros(n, np.int64),
+            width=np.full(n, np.nan),
+            viable_left=np.zeros(n, np.int64),
+            viable_right=np.zeros(n, np.int64),
+            label=np.zeros(n, bool),
+        )
+        if n == 0:
+            return details
+        poses = grasps.poses
+        finite = np.all(np.isfinite(poses.reshape(n, -1)), axis=1)
+        p = self.params
+        # Table: the lowest corner of the hand's bounding box (which is part of the hand).
+        if p.table_collision:
+            corner_z = np.einsum("nj,kj->nk", poses[:, 2, :3], self._corners) + poses[:, 2, 3, None]
+            details.table = finite & (corner_z.min(axis=1) < p.table_z)
+        # Grasps in the object frame.
+        local = np.einsum("ij,njk->nik", self._pose_inv, np.where(finite[:, None, None], poses, np.eye(4)))
+        rot, pos = local[:, :3, :3], local[:, :3, 3]
+        # Buried: a probe inside the solid (the nearest surface sample's normal faces it).
+        probes = np.einsum("nij,kj->nki", rot, self._probes) + pos[:, None, :]
+        _, nearest = self._tree.query(probes.reshape(-1, 3))
+        outward = np.einsum("ij,ij->i", probes.reshape(-1, 3) - self._points[nearest], self._normals[nearest])
+        details.buried = finite & np.any(outward.reshape(n, -1) < 0, axis=1)
+
+        todo = np.nonzero(finite & ~details.table & ~details.buried)[0]
+        centres = pos + rot[:, :, 0] * self._hand_centre_x
+        for start in range(0, len(todo), p.max_group):
+            self._label_group(todo[start : start + p.max_group], rot, pos, centres, details)
+        viable = (details.viable_left >= p.min_viable) & (details.viable_right >= p.min_viable)
+        with np.errstate(invalid="ignore"):
+            width_ok = details.width <= self.hand.max_aperture
+        details.label = finite & ~details.table & ~details.buried & ~details.collision & width_ok & viable
+        return details
+
+    def _label_group(self, idx: NDArray, rot: FloatArray, pos: FloatArray, centres: FloatArray, details: LabelDetails) -> None:
+        """Exact box tests of a batch of grasps against the surface points near each."""
+        h, p = self.hand, self.params
+        f32 = np.float32
+        m = len(idx)
+        pairs = cKDTree(centres[idx]).sparse_distance_matrix(self._tree, self._hand_radius, output_type="ndarray")
+        if len(pairs) == 0:
+            return
+        order = np.argsort(pairs["i"], kind="stable")
+        g, j = pairs["i"][order].astype(np.intp), pairs["j"][order].astype(np.intp)
+        r32 = rot[idx].astype(f32)
+        # Hand-frame coordinates of each (grasp, point) pair.
+        local = np.einsum("pi,pij->pj", self._points32[j] - pos[idx].astype(f32)[g], r32[g])
+        x, y, z = local[:, 0], local[:, 1], local[:, 2]
+        ay = np.abs(y)
+        tol = f32(p.contact_tolerance)
+        half_in, half_out = f32(0.5 * h.inner_diameter), f32(0.5 * h.outer_diameter)
+        slab = np.abs(z) < f32(h.hand_height) - tol
+        in_finger = (x > tol) & (x < f32(h.hand_depth) - tol) & (ay > half_in + tol) & (ay < half_out - tol)
+        in_palm = (x > f32(-p.palm_thickness) + tol) & (x < -tol) & (ay < half_out - tol)
+        details.collision[idx] = np.bincount(g[slab & (in_finger | in_palm)], minlength=m) > 0
+        closing = (np.abs(z) < f32(h.hand_height)) & (x > 0) & (x < f32(h.hand_depth)) & (ay < half_in)
+        g, j, x, y, z = g[closing], j[closing], x[closing], y[closing], z[closing]
+        count = np.bincount(g, minlength=m)
+        details.closing_points[idx] = count
+        if len(g) == 0:
+            return
+        has = count > 0
+        starts = (np.cumsum(count) - count)[has]
+        y_min = np.full(m, np.inf, dtype=f32)
+        y_max = np.full(m, -np.inf, dtype=f32)
+        y_min[has] = np.minimum.reduceat(y, starts)
+        y_max[has] = np.maximum.reduceat(y, starts)
+        width = np.full(m, np.nan)
+        width[has] = y_max[has].astype(np.float64) - y_min[has]
+        details.width[idx] = width
+        # Friction cone: the outward normal of a contact on the -y side must point to -y (towards
+        # the left finger), within friction_deg; likewise +y on the right.
+        n_y = np.einsum("pi,pi->p", self._normals32[j], r32[g, :, 1])
+        cos_fc = f32(math.cos(math.radians(p.friction_deg)))
+        band = f32(p.extremal_band)
+        left = (y < y_min[g] + band) & (-n_y > cos_fc)
+        right = (y > y_max[g] - band) & (n_y > cos_fc)
+        lo_x, hi_x, lo_z, hi_z = (np.full((2, m), v, dtype=f32) for v in (np.inf, -np.inf, np.inf, -np.inf))
+        for side, mask in enumerate((left, right)):
+            np.minimum.at(lo_x[side], g[mask], x[mask])
+            np.maximum.at(hi_x[side], g[mask], x[mask])
+            np.minimum.at(lo_z[side], g[mask], z[mask])
+            np.maximum.at(hi_z[side], g[mask], z[mask])
+        # Overlap of the two sides along the approach (x) and the hand axis (z).
+        x0, x1 = lo_x.max(axis=0), hi_x.min(axis=0)
+        z0, z1 = lo_z.max(axis=0), hi_z.min(axis=0)
+        within = (x >= x0[g]) & (x <= x1[g]) & (z >= z0[g]) & (z <= z1[g])
+        details.viable_left[idx] = np.bincount(g[left & within], minlength=m)
+        details.viable_right[idx] = np.bincount(g[right & within], minlength=m)
