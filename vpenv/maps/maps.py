@@ -139,10 +139,13 @@ def smooth(
     if len(directions):
         scale = 1.0 / kernel_normaliser(bandwidth)
         inv_two_var = 0.5 / bandwidth**2
+        dirs32 = directions.astype(np.float32)
+        w32 = weights.astype(np.float32)
         for start in range(0, len(grid_directions), chunk):
-            cos = np.clip(grid_directions[start : start + chunk] @ directions.T, -1.0, 1.0)
-            kernel = np.exp(-inv_two_var * np.arccos(cos) ** 2)
-            out[start : start + chunk] = kernel @ weights
+            cos = np.clip(grid_directions[start : start + chunk].astype(np.float32) @ dirs32.T, -1.0, 1.0)
+            angle = np.arccos(cos)
+            kernel = np.exp(np.float32(-inv_two_var) * angle * angle)
+            out[start : start + chunk] = (kernel @ w32).astype(np.float64)
         out *= scale
     return out[:, 0] if squeeze else out
 
