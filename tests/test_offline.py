@@ -82,3 +82,36 @@ def test_report_and_figures_are_written(tmp_path):
     assert "**yes**" in text
     table = offline.table1_markdown(res)
     assert table.count("\n") == 1 + 2 * 5  # header, rule, 5 policies x 2 sets
+
+
+def test_run_offline_end_to_end_small(tmp_path):
+    """Two live episodes on boxes with a tiny camera: every artefact written, same episodes for
+    every policy, the oracle bounds the others episode by episode."""
+    import json
+
+    from vpenv.geometry import angles_to_direction
+    from vpenv.maps.maps import ViewpointMaps, angle_grid
+
+    theta, phi = angle_grid(0.05)
+    tt, pp = np.meshgrid(theta, phi)
+    bump = np.exp(-4 * np.arccos(np.clip(angles_to_direction(tt, pp) @ angles_to_direction(2.8, 0.0), -1, 1)) ** 2)
+    maps = {"all": bump + 0.1, "tp": bump, "fp": 0.1 + 0 * bump, "accuracy": bump / (bump + 0.1), "tp_minus_fp": bump - 0.1}
+    path = ViewpointMaps(theta, phi, maps, np.ones_like(bump), info={"category": "box", "sampler": "curvature"}).save(tmp_path / "m.npz")
+    env_kwargs = {"image_size": (160, 120), "num_samples": 40, "num_views": 6, "classifier": "untrained"}
+    summary = offline.run_offline(
+        tmp_path / "out", episodes=2, seed=3, object_sets=("boxes",),
+        policies=("random", "head-on", f"smart:{path}", f"accuracy-map:{path}", "oracle"),
+        env_kwargs=env_kwargs, maps_files=[path], command="test", progress=False,
+    )
+    out = tmp_path / "out"
+    for name in ("results.json", "report.md", "fig4_maps.png", "fig5_boxes.png"):
+        assert (out / name).is_file(), name
+    results = json.loads((out / "results.json").read_text())["results"]["boxes"]
+    episodes = results["episodes"]
+    assert {"random", "head-on", "oracle"} <= set(episodes) and len(episodes) == 5
+    objects = {name: [r["object"] for r in recs] for name, recs in episodes.items()}
+    assert len({tuple(v) for v in objects.values()}) == 1  # same episodes for every policy
+    for i in range(2):
+        assert all(episodes["oracle"][i]["reward"] >= recs[i]["reward"] for recs in episodes.values())
+    assert "| boxes | oracle |" in (out / "report.md").read_text()
+    assert summary["verdicts"], "no finding was assessed"

@@ -337,13 +337,19 @@ def run_offline(
     from vpenv.maps.maps import ViewpointMaps
     from vpenv.maps.plot import plot_maps
 
+    named: dict[str, str] = {}
+    for spec in policies:
+        name = str(spec).strip().partition(":")[0]  # "smart:maps.npz" is reported as "smart"
+        if name in named:
+            raise ValueError(f"policy {name!r} given twice ({named[name]!r} and {spec!r})")
+        named[name] = str(spec).strip()
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     start = time.perf_counter()
     results: dict[str, dict] = {}
     for s in object_sets:
         kwargs = {**dict(env_kwargs or {}), "object_set": s, "split": "test"}
-        res = evaluate_policies(kwargs, list(policies), episodes, seed=seed, workers=workers, progress=progress)
+        res = evaluate_policies(kwargs, named, episodes, seed=seed, workers=workers, progress=progress)
         res["pooled_topn"] = {p: pooled_topn(recs, 500).tolist() for p, recs in res["episodes"].items()}
         results[s] = res
     wall = time.perf_counter() - start
