@@ -132,15 +132,15 @@ def test_surface_cloud_is_world_frame_with_outward_normals():
     truth = MeshGroundTruth(mesh, HAND, pose=pose)
     cloud = truth.surface_cloud()
     assert len(cloud) == truth.num_surface_points
-    assert len(cloud) > 0.5 * mesh.area / 0.0015**2
+    assert len(cloud) > 0.5 * mesh.area / 0.002**2
     np.testing.assert_allclose(cloud.points.mean(axis=0), [0.2, 0.0, 0.09], atol=0.005)
     assert np.all(np.einsum("ij,ij->i", cloud.points - [0.2, 0.0, 0.09], cloud.normals) > 0)
     # About one sample per surface_spacing-sized patch, without holes.
     from scipy.spatial import cKDTree
 
     d, _ = cKDTree(cloud.points).query(cloud.points, k=2)
-    assert np.percentile(d[:, 1], 99) < 0.002
-    assert len(cloud) < 1.5 * mesh.area / 0.0015**2
+    assert np.percentile(d[:, 1], 99) < 0.0027
+    assert len(cloud) < 1.5 * mesh.area / 0.002**2
 
 
 def test_sampling_on_the_surface_cloud_finds_true_grasps():
