@@ -87,7 +87,8 @@ def test_step_info_and_reward_definition(env):
     for key in ("detections", "positives", "true_positives", "accuracy", "topn_accuracy", "is_success",
                 "view_theta", "view_phi", "ranked_scores", "ranked_labels", "action_mask", "timings", "empty_view"):
         assert key in info, key
-    scores, labels = info["ranked_scores"], info["ranked_labels"]
+    assert isinstance(info["ranked_scores"], tuple) and isinstance(info["ranked_labels"], tuple)
+    scores, labels = np.asarray(info["ranked_scores"]), np.asarray(info["ranked_labels"], dtype=bool)
     assert len(scores) == len(labels) == info["positives"] <= info["detections"]
     assert np.all(np.diff(scores) <= 0) and np.all(scores > 0)
     assert info["true_positives"] == int(labels.sum())
@@ -291,7 +292,7 @@ for i in range(4):
         obs, _ = e.reset()
     a = int(np.flatnonzero(obs["action_mask"])[i % int(obs["action_mask"].sum())])
     _, r, _, _, info = e.step(a)
-    rows.append([obs["target_position"].tolist(), r, info["ranked_scores"].tolist(), info["ranked_labels"].tolist(), info["detections"]])
+    rows.append([obs["target_position"].tolist(), r, list(info["ranked_scores"]), list(info["ranked_labels"]), info["detections"]])
 e.close()
 print("RESULT" + json.dumps(rows))
 """
@@ -319,10 +320,10 @@ def test_make_vec_async_spawn_matches_single_envs():
     try:
         obs, _ = vec.reset(seed=40)
         actions = np.array([int(np.flatnonzero(m)[0]) for m in obs["action_mask"]])
-        _, rewards, terms, _, _ = vec.step(actions)
+        _, rewards, terms, _, infos = vec.step(actions)
     finally:
         vec.close()
-    assert terms.all()
+    assert terms.all() and infos["_ranked_scores"].all()
     single = ViewpointGraspEnv(**SMALL)
     try:
         for i in range(2):
@@ -374,7 +375,7 @@ def test_rgb_array_render_draws_target_frustum_and_detections():
         _, _, _, _, info = e.step(_first_feasible(obs))
         after = e.render()
         assert np.all(after == (250, 210, 30), axis=-1).sum() > 20  # the wrist camera's frustum
-        n_true = int(info["ranked_labels"].sum())
+        n_true = int(sum(info["ranked_labels"]))
         if info["detections"] > 0:
             green = np.all(after == (40, 200, 60), axis=-1).any()
             red = np.all(after == (230, 40, 40), axis=-1).any()

@@ -677,8 +677,9 @@ class ViewpointGraspEnv(gym.Env):
             "is_success": bool(o.reward >= 0.5),
             "view_theta": o.view_theta,
             "view_phi": o.view_phi,
-            "ranked_scores": o.ranked_scores.copy(),
-            "ranked_labels": o.ranked_labels.copy(),
+            # tuples, not arrays: their length varies, and vector envs stack same-shape arrays only
+            "ranked_scores": tuple(float(v) for v in o.ranked_scores),
+            "ranked_labels": tuple(bool(v) for v in o.ranked_labels),
             "action_mask": self._mask.copy(),
             "timings": Timings(o.timings),
             "empty_view": bool(o.empty_view),
