@@ -24,6 +24,7 @@ import json
 import multiprocessing as mp
 import os
 from dataclasses import asdict, dataclass
+from functools import lru_cache
 from pathlib import Path
 from typing import Any
 
@@ -101,6 +102,12 @@ def select_objects(config: GenerationConfig, split: str) -> list:
     return chosen
 
 
+@lru_cache(maxsize=4)
+def _cached_objects(config: GenerationConfig, split: str) -> tuple:
+    """``select_objects`` memoised per process (workers receive indices, not models)."""
+    return tuple(select_objects(config, split))
+
+
 def random_view(rng: np.random.Generator, target: NDArray, config: GenerationConfig) -> NDArray:
     """A camera position on the hemisphere around ``target`` (uniform in azimuth and sin(elev))."""
     azimuth = rng.uniform(0.0, 2.0 * np.pi)
@@ -111,8 +118,13 @@ def random_view(rng: np.random.Generator, target: NDArray, config: GenerationCon
     return np.asarray(target, dtype=np.float64) + distance * direction
 
 
-def generate_object(task: tuple[Any, int, str, GenerationConfig]) -> dict[str, NDArray]:
-    """Render and label all views of one object (runs in a worker process)."""
+def generate_object(task: tuple[int, int, str, GenerationConfig]) -> dict[str, NDArray]:
+    """Render and label all views of one object (runs in a worker process).
+
+    ``task`` is ``(position in the split's object list, global object index, split, config)``;
+    the worker rebuilds the (deterministic) object list itself, since lazily loaded meshes
+    cannot be sent between processes.
+    """
     from vpenv.grasp.ground_truth import MeshGroundTruth
     from vpenv.grasp.hand import HandGeometry
     from vpenv.grasp.images import ImageParams, grasp_images
@@ -120,7 +132,8 @@ def generate_object(task: tuple[Any, int, str, GenerationConfig]) -> dict[str, N
     from vpenv.pointcloud import PointCloud
     from vpenv.sim import CameraIntrinsics, DepthCamera, Scene
 
-    model, object_index, split, config = task
+    position, object_index, split, config = task
+    model = _cached_objects(config, split)[position]
     rng = np.random.default_rng([config.seed, SPLIT_CODES[split], object_index])
     hand = HandGeometry()
     sampler = CandidateSampler(hand, SamplerParams(num_samples=config.num_samples))
@@ -208,10 +221,10 @@ def generate_dataset(
 
     tasks, names, categories, object_splits = [], [], [], []
     for split in splits:
-        for model in select_objects(config, split):
+        for position, model in enumerate(_cached_objects(config, split)):
             if config.views_for(split) == 0:
                 continue
-            tasks.append((model, len(names), split, config))
+            tasks.append((position, len(names), split, config))
             names.append(model.name)
             categories.append(model.category)
             object_splits.append(split)
