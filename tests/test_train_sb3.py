@@ -154,10 +154,11 @@ def test_same_seed_same_model(replay_path, tmp_path):
 
 
 def test_throughput_with_subprocess_workers(replay_path):
-    rows = [train_sb3.measure_throughput(REPLAY_ENV_ID, {"path": replay_path}, n, steps=64, vec_env="subproc") for n in (1, 2)]
-    assert [r["n_envs"] for r in rows] == [1, 2]
-    assert rows[1]["vec_env"] == "subproc" and rows[0]["vec_env"] == "dummy"
+    rows = [train_sb3.measure_throughput(REPLAY_ENV_ID, {"path": replay_path}, 1, steps=64, vec_env="dummy")]
+    rows += [train_sb3.measure_throughput(REPLAY_ENV_ID, {"path": replay_path}, n, steps=64, vec_env="subproc") for n in (1, 2)]
+    assert [(r["n_envs"], r["vec_env"]) for r in rows] == [(1, "dummy"), (1, "subproc"), (2, "subproc")]
     assert all(r["steps_per_s"] > 0 and r["steps"] == 64 for r in rows)
+    assert rows[0]["steps_per_s"] > 200  # in-process replay steps are array look-ups
 
 
 def test_command_line_entry_point(replay_path, tmp_path, capsys):

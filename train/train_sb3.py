@@ -247,12 +247,21 @@ class FixedEpisodes(gym.Wrapper):
         return self.env.unwrapped.action_masks()
 
 
-def build_vec_env(env_id: str, env_kwargs: dict[str, Any], n_envs: int, seed: int, vec_env: str = "subproc", monitor_dir: str | None = None):
-    """``make_vec_env`` over :func:`make_env` (SubprocVecEnv with spawn when ``n_envs > 1``)."""
+def build_vec_env(
+    env_id: str,
+    env_kwargs: dict[str, Any],
+    n_envs: int,
+    seed: int,
+    vec_env: str = "subproc",
+    monitor_dir: str | None = None,
+    force_subproc: bool = False,
+):
+    """``make_vec_env`` over :func:`make_env`: SubprocVecEnv (spawn) when ``vec_env="subproc"``
+    and ``n_envs > 1`` (or ``force_subproc``), else DummyVecEnv."""
     from stable_baselines3.common.env_util import make_vec_env  # noqa: PLC0415
     from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv  # noqa: PLC0415
 
-    use_subproc = vec_env == "subproc" and n_envs > 1
+    use_subproc = vec_env == "subproc" and (n_envs > 1 or force_subproc)
     return make_vec_env(
         functools.partial(make_env, env_id),
         n_envs=n_envs,
@@ -445,11 +454,14 @@ def train(settings: TrainSettings) -> TrainResult:
 
 
 def measure_throughput(env_id: str, env_kwargs: dict[str, Any], n_envs: int, steps: int, seed: int = 0, vec_env: str = "subproc") -> dict[str, float]:
-    """Steps per second of a vectorised env with random feasible actions (after one warm-up step).
+    """Steps per second of a vectorised env with random feasible actions.
 
-    ``steps`` is the total over all workers; the env creation and first reset are not timed.
+    ``vec_env="subproc"`` uses a SubprocVecEnv (spawn) even for one worker; ``"dummy"`` steps
+    the envs in this process. ``steps`` is the total over all workers (rounded down to a
+    multiple of ``n_envs``); every step of a one-step env includes its automatic reset. Env
+    creation and the first reset and step (warm-up) are not timed.
     """
-    vec = build_vec_env(env_id, env_kwargs, n_envs, seed, vec_env)
+    vec = build_vec_env(env_id, env_kwargs, n_envs, seed, vec_env, force_subproc=True)
     rng = np.random.default_rng(seed)
     try:
         vec.reset()
@@ -466,7 +478,13 @@ def measure_throughput(env_id: str, env_kwargs: dict[str, Any], n_envs: int, ste
         seconds = time.perf_counter() - start
     finally:
         vec.close()
-    return {"n_envs": n_envs, "vec_env": vec_env if n_envs > 1 else "dummy", "steps": iterations * n_envs, "seconds": round(seconds, 3), "steps_per_s": round(iterations * n_envs / seconds, 2)}
+    return {
+        "n_envs": n_envs,
+        "vec_env": vec_env,
+        "steps": iterations * n_envs,
+        "seconds": round(seconds, 3),
+        "steps_per_s": round(iterations * n_envs / seconds, 2),
+    }
 
 
 # --------------------------------------------------------------------------------------------
@@ -511,7 +529,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--throughput",
         default=None,
         metavar="N,N,...",
-        help="instead of training: measure steps/s of the training env with these worker counts (e.g. 1,2,4)",
+        help="instead of training: measure steps/s of the training env in-process and with SubprocVecEnv of these worker counts (e.g. 1,2,4)",
     )
     parser.add_argument("--throughput-steps", type=int, default=64, help="steps per throughput measurement")
 
@@ -582,7 +600,8 @@ def run_from_args(args: argparse.Namespace, argv: Sequence[str] | None = None, p
     settings = settings_from_args(args, argv, prog)
     if args.throughput:
         counts = [int(x) for x in args.throughput.split(",") if x]
-        rows = [measure_throughput(settings.env_id, settings.env_kwargs, n, args.throughput_steps, settings.seed, settings.vec_env) for n in counts]
+        rows = [measure_throughput(settings.env_id, settings.env_kwargs, 1, args.throughput_steps, settings.seed, "dummy")]
+        rows += [measure_throughput(settings.env_id, settings.env_kwargs, n, args.throughput_steps, settings.seed, "subproc") for n in counts]
         print(f"{'workers':>8} {'vec_env':>8} {'steps':>6} {'seconds':>8} {'steps/s':>9}")
         for row in rows:
             print(f"{row['n_envs']:>8} {row['vec_env']:>8} {row['steps']:>6} {row['seconds']:>8.2f} {row['steps_per_s']:>9.2f}")
