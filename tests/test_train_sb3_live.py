@@ -10,7 +10,7 @@ import pytest
 from _env_helpers import SMALL
 
 from policies.learned import LearnedPolicy
-from train.train_sb3 import LIVE_ENV_ID, REPLAY_ENV_ID, load_config, settings_from_config, train
+from train.train_sb3 import LIVE_ENV_ID, REPLAY_ENV_ID, load_config, policy_card, settings_from_config, train
 from vpenv.envs.replay import collect_replay
 from vpenv.experiments.evaluate import evaluate_policies
 
@@ -40,6 +40,8 @@ def test_train_live_for_a_few_steps_save_load_and_evaluate(tmp_path):
     assert learned["episodes"] == 2 and 0.0 <= learned["mean_reward"] <= 1.0
     # same episodes for both policies (episode i is reset with seed i)
     assert [r["object"] for r in results["episodes"]["random"]] == [r["object"] for r in results["episodes"]["learned"]]
+    card = policy_card(json.loads(Path(result.card_path).read_text()), None, results)
+    assert "| learned |" in card and "| random |" in card and "episodes, seed 0, split `test`" in card
 
 
 def test_replay_route_evaluates_live_on_the_test_split(tmp_path):
@@ -53,6 +55,8 @@ def test_replay_route_evaluates_live_on_the_test_split(tmp_path):
     assert tuple(card["eval_env_kwargs"]["image_size"]) == LIVE["image_size"]
     assert card["eval_env_kwargs"]["classifier"] == "untrained"
     assert len(result.evaluations) == 2
+    text = policy_card(card, data.card)
+    assert "3 episodes of the TRAINING split" in text and "| 16 |" in text
     first_obs = {key: value[0] for key, value in data.observations.items()}
     assert LearnedPolicy(result.model_path).act(first_obs) in range(6)
 

@@ -488,6 +488,67 @@ def measure_throughput(env_id: str, env_kwargs: dict[str, Any], n_envs: int, ste
 
 
 # --------------------------------------------------------------------------------------------
+# Model card
+
+
+def policy_card(train_card: dict[str, Any], replay_card: dict[str, Any] | None = None, evaluation: dict[str, Any] | None = None) -> str:
+    """A markdown card for a shipped policy from the measured training / replay / evaluation records.
+
+    ``train_card`` is a run's ``train_card.json``, ``replay_card`` the replay's card (replay route),
+    ``evaluation`` the ``results.json`` of ``vpenv evaluate`` (optional). Only recorded numbers
+    are written.
+    """
+    settings = train_card["settings"]
+    lines = [
+        "# Learned viewpoint policy (Stable-Baselines3)",
+        "",
+        f"- algorithm: `{settings['algo']}`, policy `{settings['policy']}`",
+        f"- training env: `{settings['env_id']}` with `{json.dumps(settings['env_kwargs'])}`",
+        f"- command: `{train_card['command']}`",
+        f"- seed: {settings['seed']}, timesteps: {train_card['timesteps']}, n_envs: {settings['n_envs']}",
+        f"- wall time: {train_card['wall_time_s']:.1f} s ({train_card['train_steps_per_s']:.0f} training steps/s)",
+        f"- evaluation env during training: `{json.dumps(train_card.get('eval_env_kwargs'))}`, "
+        f"{settings['n_eval_episodes']} fixed episodes (seeds {settings['eval_seed']}..{settings['eval_seed'] + settings['n_eval_episodes'] - 1})",
+    ]
+    if replay_card is not None:
+        summary = replay_card.get("summary", {})
+        lines += [
+            "",
+            "## Replay (training data)",
+            "",
+            f"- command: `{replay_card.get('command', '?')}`",
+            f"- {replay_card['episodes']} episodes of the TRAINING split (seeds {replay_card['episode_seeds']}), "
+            f"all {summary.get('num_views', '?')} views evaluated; built in {replay_card['wall_time_s']:.0f} s "
+            f"with {replay_card['workers']} worker(s), {replay_card['ms_per_view_evaluation']:.1f} ms per view",
+            f"- mean reward in the replay: random view {summary.get('mean_reward_random_view', float('nan')):.3f}, "
+            f"best fixed view {summary.get('mean_reward_best_fixed_view', float('nan')):.3f}, "
+            f"oracle {summary.get('mean_reward_oracle', float('nan')):.3f}",
+        ]
+    if train_card.get("evaluations"):
+        lines += ["", "## Learning curve (live held-out episodes)", "", "| timesteps | mean reward | std | success rate |", "|---:|---:|---:|---:|"]
+        for row in train_card["evaluations"]:
+            lines.append(f"| {row['timesteps']} | {row['mean_reward']:.3f} | {row['std_reward']:.3f} | {row.get('success_rate', float('nan')):.3f} |")
+    if evaluation is not None:
+        config = evaluation["config"]
+        policies = evaluation["policies"]
+        oracle = next((s for name, s in policies.items() if name == "oracle"), None)
+        lines += [
+            "",
+            f"## Evaluation: `vpenv evaluate`, {config['episodes']} episodes, seed {config['seed']}, split `{config['env'].get('split')}`",
+            "",
+            "| policy | mean reward [95% CI] | fraction of oracle | TP | positives | accuracy |",
+            "|---|---:|---:|---:|---:|---:|",
+        ]
+        for name, summ in policies.items():
+            lo, hi = summ["reward_ci95"]
+            frac = f"{summ['mean_reward'] / oracle['mean_reward']:.3f}" if oracle and oracle["mean_reward"] > 0 else "-"
+            lines.append(
+                f"| {name} | {summ['mean_reward']:.3f} [{lo:.3f}, {hi:.3f}] | {frac} | {summ['true_positives']} | {summ['positives']} | {summ['accuracy']:.3f} |"
+            )
+    return "\n".join(lines) + "\n"
+
+
+# --------------------------------------------------------------------------------------------
 # Command line
 
 
