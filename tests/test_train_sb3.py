@@ -179,3 +179,29 @@ def test_command_line_entry_point(replay_path, tmp_path, capsys):
     card = json.loads((tmp_path / "runs" / "cli" / "train_card.json").read_text())
     assert card["command"].startswith("vpenv ") and "--replay" in card["command"]
     assert card["settings"]["env_kwargs"]["path"] == replay_path
+
+
+@pytest.mark.parametrize("config_name", ["ppo_boxes_cylinders", "dqn_boxes_cylinders"])
+def test_config_sections_build_the_zoo_algorithm(config_name, replay_path):
+    """What ``python -m rl_zoo3.train --algo ppo|dqn --conf-file ...`` does with a section."""
+    import gymnasium as gym
+    from stable_baselines3 import DQN, PPO
+
+    config = load_config(config_name)
+    section = dict(config[REPLAY_ENV_ID])
+    policy = train_sb3.import_object(section.pop("policy"))  # zoo: get_class_by_name for dotted names
+    policy_kwargs = parse_policy_kwargs(section.pop("policy_kwargs"))
+    env_kwargs = {**section.pop("env_kwargs"), "path": replay_path}
+    for key in ("n_timesteps", "n_envs"):
+        section.pop(key)
+    algo = DQN if config_name.startswith("dqn") else PPO
+    model = algo(policy, gym.make(REPLAY_ENV_ID, **env_kwargs), policy_kwargs=policy_kwargs, **section)
+    assert model.policy.__class__ is policy
+
+
+def test_rl_zoo3_finds_the_policy_classes():
+    zoo = pytest.importorskip("rl_zoo3.utils")  # only where rl_zoo3 is installed (pip install "vpenv[zoo]")
+    for path in CONFIGS:
+        for env_id, section in load_config(path).items():
+            if env_id != "vpenv":
+                assert zoo.get_class_by_name(section["policy"]) is train_sb3.import_object(section["policy"])
