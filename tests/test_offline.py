@@ -115,3 +115,19 @@ def test_run_offline_end_to_end_small(tmp_path):
         assert all(episodes["oracle"][i]["reward"] >= recs[i]["reward"] for recs in episodes.values())
     assert "| boxes | oracle |" in (out / "report.md").read_text()
     assert summary["verdicts"], "no finding was assessed"
+    # a second call reuses every cached policy run
+    again = offline.run_offline(tmp_path / "out", episodes=2, seed=3, object_sets=("boxes",),
+                                policies=("random", "oracle"), env_kwargs=env_kwargs, maps_files=[path], progress=False)
+    assert again["results"]["boxes"]["reused"] == ["oracle", "random"]
+    assert again["results"]["boxes"]["policies"]["oracle"] == results["policies"]["oracle"]
+
+
+def test_cached_runs_are_reused_only_with_the_same_key(tmp_path):
+    key = offline._run_key({"object_set": "boxes"}, "random", 4, 0)
+    run = {"key": key, "summary": {}, "episodes": [], "topn_curve": [], "wall_s": 1.0}
+    offline._save_run(tmp_path, "boxes", "random", run)
+    assert offline._load_run(tmp_path, "boxes", "random", key) == run
+    assert offline._load_run(tmp_path, "boxes", "random", offline._run_key({"object_set": "boxes"}, "random", 5, 0)) is None
+    assert offline._load_run(tmp_path, "cylinders", "random", key) is None
+    smart = offline._run_key({"object_set": "boxes", "sampler": "normal"}, "smart", 4, 0)
+    assert any("maps_boxes_normal" in k for k in smart["assets"])  # smart runs depend on their maps

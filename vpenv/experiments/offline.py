@@ -332,6 +332,12 @@ def run_offline(
 
     Returns:
         The summary written to ``results.json``.
+
+    Each policy's run on each set is cached in ``out_dir/runs/`` together with what it depends
+    on (env settings, episodes, seed, digests of the classifier weights and of the maps a smart
+    policy reads); a later call with the same settings reuses it instead of re-running (episodes
+    are seeded per policy, so a policy's results do not depend on which others ran with it).
+    Policies can therefore be added, or a killed run continued set by set.
     """
     from vpenv.maps.defaults import default_map_path
     from vpenv.maps.maps import ViewpointMaps
@@ -347,11 +353,34 @@ def run_offline(
     out.mkdir(parents=True, exist_ok=True)
     start = time.perf_counter()
     results: dict[str, dict] = {}
+    cache = out / "runs"
+    cache.mkdir(exist_ok=True)
     for s in object_sets:
         kwargs = {**dict(env_kwargs or {}), "object_set": s, "split": "test"}
-        res = evaluate_policies(kwargs, named, episodes, seed=seed, workers=workers, progress=progress)
-        res["pooled_topn"] = {p: pooled_topn(recs, 500).tolist() for p, recs in res["episodes"].items()}
-        results[s] = res
+        keys = {name: _run_key(kwargs, spec, episodes, seed) for name, spec in named.items()}
+        runs = {name: _load_run(cache, s, name, keys[name]) for name in named}
+        todo = {name: spec for name, spec in named.items() if runs[name] is None}
+        if todo:
+            res = evaluate_policies(kwargs, todo, episodes, seed=seed, workers=workers, progress=progress)
+            for name in todo:
+                runs[name] = {
+                    "key": keys[name],
+                    "summary": res["policies"][name],
+                    "episodes": res["episodes"][name],
+                    "topn_curve": res["topn_curves"][name],
+                    "wall_s": res["wall_s"],
+                    "run_with": sorted(todo),
+                }
+                _save_run(cache, s, name, runs[name])
+        results[s] = {
+            "config": {"env": kwargs, "policies": named, "episodes": int(episodes), "seed": int(seed),
+                       "protocol": "episode i is env.reset(seed=seed+i) for every policy; one step per episode"},
+            "policies": {name: runs[name]["summary"] for name in named},
+            "episodes": {name: runs[name]["episodes"] for name in named},
+            "topn_curves": {name: runs[name]["topn_curve"] for name in named},
+            "pooled_topn": {name: pooled_topn(runs[name]["episodes"], 500).tolist() for name in named},
+            "reused": sorted(set(named) - set(todo)),
+        }
     wall = time.perf_counter() - start
 
     if maps_files is None:
@@ -385,6 +414,50 @@ def run_offline(
         json.dump(summary, fh, indent=1, allow_nan=True)
     write_report(summary, out / "report.md")
     return summary
+
+
+def _file_digest(path: Path) -> str:
+    import hashlib
+
+    return hashlib.sha256(path.read_bytes()).hexdigest()[:16] if path.is_file() else "missing"
+
+
+def _run_key(env_kwargs: Mapping[str, Any], spec: str, episodes: int, seed: int) -> dict[str, Any]:
+    """What a cached policy run depends on: env settings, spec, episodes, seed, and the digests
+    of the shipped classifier weights and of the maps a smart policy reads."""
+    from vpenv.maps.defaults import ASSETS, default_map_path
+
+    name, _, arg = spec.partition(":")
+    assets = {p.name: _file_digest(p) for p in sorted(ASSETS.glob("classifier*"))}
+    if name in ("smart", "accuracy-map"):
+        sampler = env_kwargs.get("sampler", "curvature")
+        files = [Path(a) for a in arg.split(",") if a] if arg else [default_map_path(c, sampler) for c in ("box", "cylinder")]
+        assets.update({str(f): _file_digest(f) for f in files})
+    return json.loads(json.dumps({"env": dict(env_kwargs), "spec": spec, "episodes": int(episodes), "seed": int(seed), "assets": assets}))
+
+
+def _run_path(cache: Path, object_set: str, name: str) -> Path:
+    safe = "".join(c if c.isalnum() or c in "-_" else "_" for c in f"{object_set}__{name}")
+    return cache / f"{safe}.json"
+
+
+def _load_run(cache: Path, object_set: str, name: str, key: Mapping[str, Any]) -> dict | None:
+    """A cached run of one policy on one set, if it was made with exactly ``key``."""
+    path = _run_path(cache, object_set, name)
+    if not path.is_file():
+        return None
+    try:
+        run = json.loads(path.read_text())
+    except json.JSONDecodeError:
+        return None
+    return run if run.get("key") == key else None
+
+
+def _save_run(cache: Path, object_set: str, name: str, run: Mapping[str, Any]) -> None:
+    path = _run_path(cache, object_set, name)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(run, allow_nan=True))
+    os.replace(tmp, path)
 
 
 def _map_key(vm: Any) -> str:
