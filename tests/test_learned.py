@@ -109,6 +109,8 @@ def test_without_stable_baselines3_the_package_works_and_learned_says_what_to_in
         obs, _ = env.reset(seed=0)
         for name in ("random", "head-on"):
             p = make_policy(name, env); p.reset(0); p.act(obs)
+        from vpenv.cli import build_parser
+        assert "train-policy" in build_parser().format_help()  # the CLI still builds
         assert "stable_baselines3" not in [m for m in sys.modules if sys.modules[m] is not None]
         try:
             make_policy("learned:{models['ppo']}", env)
