@@ -61,7 +61,7 @@ class SamplerParams:
     hand_axis: str = "curvature"
     deepen_step: float = 0.005
     search_radius: float | None = None
-    max_pairs: int = 40_000
+    max_pairs: int = 20_000
 
     def __post_init__(self) -> None:
         if self.hand_axis not in HAND_AXES:
@@ -129,6 +129,23 @@ class CandidateSampler:
         )
         self._angles = np.linspace(-np.pi / 2.0, np.pi / 2.0, p.num_orientations + 1)[:-1]
         self._k_max = int(math.floor((h.hand_depth - h.init_bite) / p.deepen_step + 1e-9))
+        if self._k_max > 120:
+            raise ValueError("hand_depth / deepen_step is too large (more than 120 deepen steps)")
+        # Lateral grid coordinates of neighbours stay inside the padded grid unless the search
+        # radius exceeds the grid's half-width.
+        self._clip_t = self._radius > spread + 0.5 * self._step
+        # Rows mapping base-frame (x, y, z, 1) to u (bite level) and t (finger grid) per orientation.
+        cos, sin = np.cos(self._angles), np.sin(self._angles)
+        zero, one = np.zeros_like(cos), np.ones_like(cos)
+        u0, t0 = 1.0 - h.init_bite / p.deepen_step, 1.0 - self._left_lo[0] / self._step
+        if p.hand_axis == "curvature":  # about the hand axis: x_h = c x + s y, y_h = c y - s x
+            u_rows = np.stack([cos / p.deepen_step, sin / p.deepen_step, zero, one * u0], 1)
+            t_rows = np.stack([-sin / self._step, cos / self._step, zero, one * t0], 1)
+        else:  # about the approach: x_h = x, y_h = c y + s z, z_h = c z - s y
+            u_rows = np.stack([one / p.deepen_step, zero, zero, one * u0], 1)
+            t_rows = np.stack([zero, cos / self._step, sin / self._step, one * t0], 1)
+        self._ut_rows = np.concatenate([u_rows, t_rows]).astype(np.float32)
+        self._z_rows = np.stack([zero, -sin, cos, zero], 1).astype(np.float32)
 
     @property
     def search_radius(self) -> float:
@@ -256,7 +273,7 @@ class CandidateSampler:
         """(sample, point) pairs within the search radius, in each sample's base hand frame.
 
         ``points`` is float32 ``(3, N)``. Returns ``seg`` (sample index of each pair, sorted)
-        and float32 ``(3, P)`` coordinates. For the curvature axis the pairs are also cropped
+        and float32 ``(4, P)`` coordinates with a row of ones. For the curvature axis the pairs are also cropped
         to the hand height, which rotating about that axis leaves unchanged.
         """
         f32 = np.float32
@@ -268,9 +285,11 @@ class CandidateSampler:
         if self.params.hand_axis == "curvature":
             near &= np.abs(z_all) < f32(self.hand.hand_height)
         seg = np.nonzero(near)[0]
-        return seg, np.stack([x_all[near], y_all[near], z_all[near]])
+        xyz1 = np.ones((4, len(seg)), dtype=f32)
+        xyz1[0], xyz1[1], xyz1[2] = x_all[near], y_all[near], z_all[near]
+        return seg, xyz1
 
-    def _evaluate(self, seg: NDArray, xyz: NDArray, samples: FloatArray, base: FloatArray) -> list:
+    def _evaluate(self, seg: NDArray, xyz1: NDArray, samples: FloatArray, base: FloatArray) -> list:
         """Hand search for a few samples, all orientations at once, from their neighbour pairs.
 
         Every (orientation ``o``, sample ``s``, neighbour) triple is reduced to two numbers:
@@ -279,7 +298,8 @@ class CandidateSampler:
         and its lateral position ``t`` on GPD's finger grid (left finger ``i`` is slot ``i``,
         right finger ``i`` slot ``n - 1 + i``: the two finger rows share one grid of pitch
         ``(outer_diameter - finger_width) / (n - 1)``). A histogram over (o, s, slot, level)
-        then gives every finger's collision-free depth.
+        then gives every finger's collision-free depth. ``xyz1`` is float32 ``(4, P)``: the pairs'
+        base-frame coordinates and a row of ones.
         """
         h, p = self.hand, self.params
         f32 = np.float32
@@ -301,21 +321,10 @@ class CandidateSampler:
         starts = (np.cumsum(counts) - counts)[has_pairs]
 
         # One matrix product gives u and t for every orientation: rows (o) of u, then of t.
-        cos, sin = np.cos(self._angles), np.sin(self._angles)
-        zero, one = np.zeros(n_o), np.ones(n_o)
-        if about_curvature:  # rotate about the hand axis: x_h = c x + s y, y_h = c y - s x
-            lhs = np.concatenate([xyz[:2], np.ones((1, n_pairs), f32)])
-            u_rows = np.stack([cos, sin, one * (1.0 - init_bite / dstep) * dstep], 1) / dstep
-            t_rows = np.stack([-sin, cos, one * (step - self._left_lo[0])], 1) / step
-        else:  # rotate about the approach axis: x_h = x, y_h = c y + s z, z_h = c z - s y
-            lhs = np.concatenate([xyz, np.ones((1, n_pairs), f32)])
-            u_rows = np.stack([one, zero, zero, one * (1.0 - init_bite / dstep) * dstep], 1) / dstep
-            t_rows = np.stack([zero, cos, sin, one * (step - self._left_lo[0])], 1) / step
-            z_rows = np.stack([zero, -sin, cos, zero], 1)
-        ut = np.concatenate([u_rows, t_rows]).astype(f32) @ lhs
+        ut = self._ut_rows @ xyz1
         u, t = ut[:n_o], ut[n_o:]
         if not about_curvature:  # points outside the rotated hand height do not exist for it
-            u[np.abs(z_rows.astype(f32) @ lhs) >= f32(h.hand_height)] = np.inf
+            u[np.abs(self._z_rows @ xyz1) >= f32(h.hand_height)] = np.inf
 
         # Palm: a point behind the palm at the initial bite rules the orientation out; at least
         # one point must lie in front of the initial fingertip line.
@@ -327,19 +336,24 @@ class CandidateSampler:
             return []
         # Histogram of (o, s, slot, level) over the points inside a finger slot.
         np.clip(u, 0, k_max + 1, out=u)
-        lvl = u.astype(np.int32)
-        np.clip(t, 0, n_pad - 0.5, out=t)
+        lvl = u.astype(np.int8)
+        if self._clip_t:  # a search radius beyond the finger grid
+            np.clip(t, 0, n_pad - 0.5, out=t)
         whole = np.floor(t)
         slot = whole.astype(np.int32)  # padded slot = grid slot + 1
         frac = t - whole
-        os_base = (np.arange(n_o, dtype=np.int32)[:, None] * n_s + seg[None, :].astype(np.int32)) * (n_pad * n_lvl)
-        os_base += lvl
-        trash = np.int32(n_o * n_s * n_pad * n_lvl)
-        keys = []
-        for j in range(self._n_sub):  # a point can sit in several slots only if fingers overlap
-            key = os_base + np.maximum(slot - j, 0) * n_lvl
-            keys.append(np.where(frac + j < ratio, key, trash).ravel())
-        hist = np.bincount(keys[0] if len(keys) == 1 else np.concatenate(keys), minlength=trash + 1)
+        stride = n_pad * n_lvl
+        key = (np.arange(n_o, dtype=np.int32) * (n_s * stride))[:, None] + (seg.astype(np.int32) * stride)[None, :]
+        key += lvl
+        trash = np.int32(n_o * n_s * stride)
+        if self._n_sub == 1:
+            key += slot * np.int32(n_lvl)
+            keys = np.where(frac < ratio, key, trash).ravel()
+        else:  # overlapping fingers: a point can sit in several slots
+            keys = np.concatenate(
+                [np.where(frac + j < ratio, key + np.maximum(slot - j, 0) * np.int32(n_lvl), trash).ravel() for j in range(self._n_sub)]
+            )
+        hist = np.bincount(keys, minlength=trash + 1)
         hist = hist[:trash].reshape(n_o * n_s, n_pad, n_lvl)[:, 1:-1]
         hist[:, :, k_max + 1] = 1  # sentinel: an empty slot never collides
         slot_lvl = np.argmax(hist > 0, axis=2)  # first bite level at which the slot collides
@@ -362,8 +376,8 @@ class CandidateSampler:
         # Closing region: between the inner faces (t in (chosen + 1 + ratio, chosen + n)), from
         # the palm to the fingertips (level <= steps).
         mid = (chosen + 0.5 * (1.0 + ratio + n)).reshape(n_o, n_s).astype(f32)
-        inside = np.abs(t - mid[:, seg]) < f32(0.5 * (n - 1.0 - ratio))
-        inside &= lvl <= steps.reshape(n_o, n_s).astype(np.int32)[:, seg]
+        inside = np.abs(t - np.repeat(mid, counts, axis=1)) < f32(0.5 * (n - 1.0 - ratio))
+        inside &= lvl <= np.repeat(steps.reshape(n_o, n_s).astype(np.int8), counts, axis=1)
         t_min = np.full((n_o, n_s), np.inf)
         t_max = np.full((n_o, n_s), -np.inf)
         t_min[:, has_pairs] = np.minimum.reduceat(np.where(inside, t, f32(np.inf)), starts, axis=1)
@@ -375,7 +389,7 @@ class CandidateSampler:
         if len(idx) == 0:
             return []
         o_idx, s_idx = np.divmod(idx, n_s)
-        c, s = cos[o_idx], sin[o_idx]
+        c, s = np.cos(self._angles[o_idx]), np.sin(self._angles[o_idx])
         rot = np.zeros((len(idx), 3, 3))
         if about_curvature:
             rot[:, 0, 0], rot[:, 0, 1], rot[:, 1, 0], rot[:, 1, 1], rot[:, 2, 2] = c, -s, s, c, 1.0
