@@ -53,7 +53,8 @@ class GroundTruthParams:
         table_collision: reject hands reaching below ``table_z``.
         palm_thickness: depth of the palm box behind the fingers' base (m).
         seed: seed of the surface sampling (the sample set is part of the ground truth).
-        max_group: grasps per batch (bounds the memory of the (grasp, point) pairs).
+        max_pairs: cache budget: grasps are labelled in batches of about this many (grasp,
+            nearby surface point) pairs (estimated from the surface density).
         contact_tolerance: a surface point counts as inside the palm or a finger only when it
             is deeper than this inside (m); touching is not colliding, and surface samples lie
             on the same planes as the sampler's points, so exact contact would flip at random.
@@ -67,7 +68,7 @@ class GroundTruthParams:
     table_collision: bool = True
     palm_thickness: float = 0.01
     seed: int = 0
-    max_group: int = 64
+    max_pairs: int = 32_000
     contact_tolerance: float = 0.0005
 
     def __post_init__(self) -> None:
@@ -80,8 +81,8 @@ class GroundTruthParams:
             raise ValueError(f"min_viable must be a positive integer, got {self.min_viable!r}")
         if not self.contact_tolerance >= 0:
             raise ValueError(f"contact_tolerance must be >= 0, got {self.contact_tolerance}")
-        if not isinstance(self.max_group, (int, np.integer)) or self.max_group < 1:
-            raise ValueError(f"max_group must be a positive integer, got {self.max_group!r}")
+        if not isinstance(self.max_pairs, (int, np.integer)) or self.max_pairs < 1:
+            raise ValueError(f"max_pairs must be a positive integer, got {self.max_pairs!r}")
 
 
 @dataclass
@@ -151,6 +152,9 @@ class MeshGroundTruth:
         self._hand_centre_x = 0.5 * (h.hand_depth - p.palm_thickness)
         half = np.array([0.5 * (h.hand_depth + p.palm_thickness), 0.5 * h.outer_diameter, h.hand_height])
         self._hand_radius = float(np.linalg.norm(half))
+        # Batch size: surface points within the hand's sphere of a flat patch, per grasp.
+        per_grasp = len(self._points) / float(mesh.area) * math.pi * self._hand_radius**2
+        self._group_size = max(1, int(p.max_pairs / max(per_grasp, 1.0)))
         # Probes for "buried in the solid": along the middle of each finger and of the palm.
         xs = np.array([0.2, 0.5, 0.8]) * h.hand_depth
         y_f = 0.5 * (h.inner_diameter + h.finger_width)
@@ -237,8 +241,8 @@ class MeshGroundTruth:
 
         todo = np.nonzero(finite & ~details.table & ~details.buried)[0]
         centres = pos + rot[:, :, 0] * self._hand_centre_x
-        for start in range(0, len(todo), p.max_group):
-            self._label_group(todo[start : start + p.max_group], rot, pos, centres, details)
+        for start in range(0, len(todo), self._group_size):
+            self._label_group(todo[start : start + self._group_size], rot, pos, centres, details)
         viable = (details.viable_left >= p.min_viable) & (details.viable_right >= p.min_viable)
         with np.errstate(invalid="ignore"):
             width_ok = details.width <= self.hand.max_aperture
