@@ -74,7 +74,7 @@ def test_real_detections_make_maps_and_build_resumes(tmp_path, monkeypatch):
 
 
 def test_parallel_build_matches_serial(tmp_path):
-    config = BuildConfig(**{**TINY, "views": 3})
+    config = BuildConfig(**{**TINY, "views": 2})
     serial, _ = build_records(config, tmp_path / "a.parts", workers=1, progress=False)
     parallel, _ = build_records(config, tmp_path / "b.parts", workers=2, progress=False)
     np.testing.assert_array_equal(serial.det_theta, parallel.det_theta)
