@@ -384,3 +384,15 @@ def test_rgb_array_render_draws_target_frustum_and_detections():
                 assert green
     finally:
         e.close()
+
+
+def test_rewind_replays_the_episode_like_a_seeded_reset(env):
+    obs, _ = env.reset(seed=31)
+    a = _first_feasible(obs)
+    _, r1, _, _, i1 = env.step(a)
+    obs2, _ = env.rewind()
+    assert comparable_obs(obs2) == comparable_obs(obs)
+    _, r2, term, _, i2 = env.step(a)  # allowed again: no view taken after the rewind
+    assert term is True and r2 == r1 and comparable_info(i2) == comparable_info(i1)
+    obs3, _ = env.reset(seed=31)
+    assert comparable_obs(obs3) == comparable_obs(obs)

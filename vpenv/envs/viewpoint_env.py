@@ -176,7 +176,7 @@ class ViewpointGraspEnv(gym.Env):
         min_camera_height: float = 0.05,
         neighbourhood_distance: float = 0.02,
         neighbourhood_angle_deg: float = 20.0,
-        target_samples: int = 100,
+        target_samples: int = 60,
         object_seed: int = 0,
         render_size: tuple[int, int] = (320, 240),
         device: str = "cpu",
@@ -256,7 +256,7 @@ class ViewpointGraspEnv(gym.Env):
         self._table_visible = True
         self._show_table(False)
         self._gt_cache: OrderedDict[str, Any] = OrderedDict()
-        self._gt_cache_size = 64
+        self._gt_cache_size = 32  # about 1 MB per household-sized object at 2 mm spacing
         self._figure = None
         self._clear_episode()
 
@@ -327,22 +327,26 @@ class ViewpointGraspEnv(gym.Env):
 
     # ------------------------------------------------------------------ ground truth
     def ground_truth(self):
-        """Mesh ground truth of the placed object (cached per object model and pose)."""
+        """Mesh ground truth of the placed object (:class:`~vpenv.grasp.ground_truth.MeshGroundTruth`)."""
         self._require_episode()
         return self._ground_truth_for(self._placed)
 
     def _ground_truth_for(self, placed):
+        """The object model's ground truth (dense surface sample + index, built once per model and
+        kept in a small LRU cache across episodes), moved to the placed pose."""
         from vpenv.grasp.ground_truth import MeshGroundTruth
 
-        key = (placed.model.name, placed.pose.tobytes())
+        key = placed.model.name
         gt = self._gt_cache.get(key)
         if gt is None:
-            gt = MeshGroundTruth(placed.mesh_world, self.hand)
+            gt = MeshGroundTruth(placed.model.mesh, self.hand)
             self._gt_cache[key] = gt
             while len(self._gt_cache) > self._gt_cache_size:
                 self._gt_cache.popitem(last=False)
         else:
             self._gt_cache.move_to_end(key)
+        if not np.array_equal(gt.pose, placed.pose):
+            gt.set_pose(placed.pose)
         return gt
 
     # ------------------------------------------------------------------ gym API
@@ -375,6 +379,18 @@ class ViewpointGraspEnv(gym.Env):
                 depth_obs, first_position = self._first_view_depth()
             self._depth_obs = depth_obs
         self._first_view_position = first_position
+        return self._observation(), self._reset_info()
+
+    def rewind(self) -> tuple[dict[str, NDArray], dict[str, Any]]:
+        """Start the current episode over: the same object, target and observation as the last
+        ``reset`` (and the same view outcomes), with no view taken yet. Returns ``(obs, info)``.
+
+        Equivalent to repeating the last seeded ``reset``, without redoing the target search;
+        ``vpenv evaluate`` uses it to give every policy the same episode.
+        """
+        self._require_episode()
+        self._views_taken = 0
+        self._last = None
         return self._observation(), self._reset_info()
 
     def step(self, action: Any) -> tuple[dict[str, NDArray], float, bool, bool, dict[str, Any]]:
@@ -507,7 +523,15 @@ class ViewpointGraspEnv(gym.Env):
             return self._ground_truth_target(placed, rng)
         return self._first_view_target(placed, rng)
 
-    def _ground_truth_target(self, placed, rng: np.random.Generator, tries: int = 5):
+    def _ground_truth_target(self, placed, rng: np.random.Generator, tries: int = 3, chunk: int = 32, max_labelled: int = 128):
+        """A random true grasp near a random surface point (the paper's offline protocol).
+
+        Candidates are sampled on the mesh's surface cloud in the ROI ball around a random
+        surface point (above the table by half the hand's height), then labelled in random
+        chunks until one holds a true grasp (at most ``max_labelled`` per point); the target is
+        a random true grasp of that chunk. ``None`` when ``tries`` points give none (objects
+        whose resting pose offers no grasp: the caller places another object).
+        """
         gt = self._ground_truth_for(placed)
         surface = gt.surface_cloud()
         # grasp centres below half the hand's height would put a finger into the table
@@ -517,12 +541,12 @@ class ViewpointGraspEnv(gym.Env):
         for _ in range(tries):
             centre = surface.points[int(above[int(rng.integers(above.size))])]
             candidates = self.target_sampler.sample(surface, rng, centre=centre, radius=self.roi_radius)
-            if len(candidates) == 0:
-                continue
-            labels = np.asarray(gt.label(candidates), dtype=bool)
-            true_index = np.flatnonzero(labels)
-            if true_index.size:
-                return candidates.poses[int(rng.choice(true_index))], True, None, None
+            order = rng.permutation(len(candidates))[:max_labelled]
+            for start in range(0, len(order), chunk):
+                index = order[start : start + chunk]
+                labels = np.asarray(gt.label(candidates.subset(index)), dtype=bool)
+                if labels.any():
+                    return candidates.poses[int(rng.choice(index[labels]))], True, None, None
         return None
 
     def _visible_object_point(self, image, placed, rng: np.random.Generator) -> NDArray[np.float64] | None:

@@ -1,7 +1,9 @@
 """Evaluate viewpoint policies on the same seeded episodes of ``ViewpointGrasp-v0``.
 
 Episode ``i`` is ``env.reset(seed=seed + i)`` for every policy, so every policy sees the same
-object, pose and target; a policy's own randomness is seeded with ``seed + i`` too. Episodes
+object, pose and target (the env is reset once and ``rewind()`` gives the next policy the same
+episode, which is identical and skips repeating the target search); a policy's own randomness is
+seeded with ``seed + i`` too. Episodes
 run in parallel over processes (spawn) with one env per worker shared by all policies; the
 records are put back in episode order, so the results are identical for any ``workers``.
 
@@ -64,8 +66,9 @@ class EpisodeRunner:
     def run(self, episode_seed: int) -> dict[str, dict]:
         """Records ``{policy: record}`` for the episode reset with ``episode_seed``."""
         out: dict[str, dict] = {}
+        self.env.reset(seed=int(episode_seed))
         for name, policy in self.policies.items():
-            obs, _ = self.env.reset(seed=int(episode_seed))
+            obs, _ = self.env.rewind()  # = reset(seed=episode_seed) again, without the target search
             policy.reset(seed=int(episode_seed))
             start = time.perf_counter()
             action = policy.act(obs)
