@@ -14,6 +14,10 @@ Two routes:
   ``vpenv replay build``, thousands of steps per second, while ``EvalCallback`` evaluates on
   live episodes of the *test* split (the same fixed episodes at every evaluation).
 
+The evaluation episodes during training (``eval_seed``, default 1000 in the shipped configs) are
+kept apart from the seeds ``vpenv evaluate`` reports (0..199), and ``--save`` ships the *final*
+model by default, so the reported table is not the one the run was selected on.
+
 Outputs in ``--log-dir/RUN``: ``model.zip`` (final), ``best_model.zip`` (best live evaluation),
 ``checkpoints/``, ``evaluations.npz``, TensorBoard logs in ``tb/`` and ``train_card.json``
 (command, seed, timesteps, wall time, the evaluation curve).
@@ -80,6 +84,7 @@ class TrainSettings:
     log_dir: str = "runs/sb3"
     run_name: str | None = None
     save_path: str | None = None
+    save_which: str = "final"
     progress_bar: bool = True
     tensorboard: bool = True
     device: str = "cpu"
@@ -90,6 +95,8 @@ class TrainSettings:
     def __post_init__(self) -> None:
         if self.algo not in VIEW_SCORING_POLICIES:
             raise ValueError(f"unknown algo {self.algo!r}; choose one of {sorted(VIEW_SCORING_POLICIES)}")
+        if self.save_which not in ("final", "best"):
+            raise ValueError(f"save_which must be 'final' or 'best', got {self.save_which!r}")
         if self.vec_env not in ("subproc", "dummy"):
             raise ValueError(f"vec_env must be 'subproc' or 'dummy', got {self.vec_env!r}")
         for name in ("n_timesteps", "n_envs", "n_eval_episodes", "torch_threads"):
@@ -422,7 +429,8 @@ def train(settings: TrainSettings) -> TrainResult:
         import shutil  # noqa: PLC0415
 
         Path(settings.save_path).parent.mkdir(parents=True, exist_ok=True)
-        shutil.copyfile(best if best.is_file() else model_path, settings.save_path)
+        chosen = best if settings.save_which == "best" and best.is_file() else model_path
+        shutil.copyfile(chosen, settings.save_path)
     card = {
         "command": settings.command,
         "settings": {k: v for k, v in asdict(settings).items() if k != "command"},
@@ -435,6 +443,7 @@ def train(settings: TrainSettings) -> TrainResult:
         "model": str(model_path),
         "best_model": str(best) if best.is_file() else None,
         "saved_copy": settings.save_path,
+        "saved_copy_is": (settings.save_which if best.is_file() else "final") if settings.save_path else None,
     }
     card_path = run_dir / "train_card.json"
     card_path.write_text(json.dumps(card, indent=2, default=str))
@@ -582,7 +591,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--checkpoint-freq", type=int, default=None)
     parser.add_argument("--log-dir", default=None)
     parser.add_argument("--run-name", default=None)
-    parser.add_argument("--save", dest="save_path", default=None, help="also copy the best (else final) model here")
+    parser.add_argument("--save", dest="save_path", default=None, help="also copy the final model here (or the best: --save-best)")
+    parser.add_argument("--save-best", action="store_true", help="with --save: copy the best-evaluated model instead of the final one")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     parser.add_argument("--no-tensorboard", action="store_true")
     parser.add_argument("--verbose", type=int, default=None)
@@ -646,6 +656,7 @@ def settings_from_args(args: argparse.Namespace, argv: Sequence[str] | None = No
         log_dir=args.log_dir,
         run_name=args.run_name,
         save_path=args.save_path,
+        save_which="best" if args.save_best else None,
         progress_bar=False if args.no_progress else None,
         tensorboard=False if args.no_tensorboard else None,
         verbose=args.verbose,

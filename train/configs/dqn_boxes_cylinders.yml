@@ -51,6 +51,6 @@ vpenv:
     split: test
   eval_freq: 20000
   n_eval_episodes: 40
-  eval_seed: 0
+  eval_seed: 1000   # apart from the seeds vpenv evaluate reports (0..199)
   checkpoint_freq: 50000
   log_dir: runs/sb3
