@@ -30,8 +30,9 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 from numpy.typing import NDArray
+from scipy.spatial.transform import Rotation
 
-from vpenv import __version__
+from vpenv import __version__, geometry
 from vpenv.envs.observation import OBSERVATION_KEYS, make_observation_space
 
 #: Per-view outcome arrays stored for every episode, with their dtypes.
@@ -310,18 +311,14 @@ def make_synthetic_replay(
     views masked (never view 0), and reward ``max(0, -d_x)`` for the view direction ``d`` in the grasp
     frame (head-on views are best), ``is_success = reward >= 0.5``. The card says it is synthetic.
     """
-    from vpenv import geometry  # noqa: PLC0415
-
     if num_episodes < 1 or num_views < 1:
         raise ValueError(f"need at least one episode and one view, got {num_episodes}, {num_views}")
+    if not 0.0 <= masked_fraction < 1.0:
+        raise ValueError(f"masked_fraction must be in [0, 1), got {masked_fraction}")
     world = geometry.fibonacci_hemisphere(num_views, min_elevation)
-    from scipy.spatial.transform import Rotation  # noqa: PLC0415
-
     rot = Rotation.random(num_episodes, random_state=rng).as_matrix()
     directions = np.einsum("kj,nji->nki", world, rot)  # R^T d for each episode
     theta, phi = geometry.direction_to_angles(directions)
-    if not 0.0 <= masked_fraction < 1.0:
-        raise ValueError(f"masked_fraction must be in [0, 1), got {masked_fraction}")
     mask = rng.random((num_episodes, num_views)) >= masked_fraction
     mask[:, 0] = True
     category = np.zeros((num_episodes, 3), dtype=np.float32)
