@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import time
 
 import numpy as np
@@ -66,6 +67,7 @@ def run(args: argparse.Namespace) -> int:
     single_wall = time.perf_counter() - start
     env.close()
 
+    os.environ["OMP_NUM_THREADS"] = "1"  # spawned workers inherit it: one torch thread each
     vec = gym.make_vec("ViewpointGrasp-v0", num_envs=args.workers, vectorization_mode="async",
                        vector_kwargs={"context": "spawn"}, **kwargs)
     obs, _ = vec.reset(seed=args.seed)

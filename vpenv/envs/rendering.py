@@ -28,7 +28,7 @@ GREY = (90, 90, 90)
 class ObserverCamera:
     """A pinhole camera for pictures: position, look-at target, resolution, vertical FOV."""
 
-    position: tuple[float, float, float] = (0.55, -0.45, 0.50)
+    position: tuple[float, float, float] = (0.45, -0.38, 0.42)
     target: tuple[float, float, float] = (0.0, 0.0, 0.06)
     width: int = 320
     height: int = 240
