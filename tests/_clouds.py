@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import trimesh
 
-from vpenv.geometry import look_at
+from vpenv.geometry import look_at, make_pose
 from vpenv.pointcloud import PointCloud
 
 
@@ -46,3 +46,12 @@ def view_cloud(
     flip = np.einsum("ij,ij->i", normals, to_cam) < 0
     normals[flip] *= -1.0
     return PointCloud(locations, normals, np.asarray(camera_position, dtype=np.float64))
+
+
+def top_down_grasp(closing, centre_xy=(0.0, 0.0), palm_z=0.21) -> np.ndarray:
+    """A hand pose approaching straight down, closing along ``closing`` (horizontal), palm at ``palm_z``."""
+    approach = np.array([0.0, 0.0, -1.0])
+    binormal = np.asarray(closing, dtype=np.float64)
+    binormal = binormal / np.linalg.norm(binormal)
+    axis = np.cross(approach, binormal)
+    return make_pose(np.stack([approach, binormal, axis], axis=1), [centre_xy[0], centre_xy[1], palm_z])

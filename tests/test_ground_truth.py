@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from _clouds import box_mesh, cylinder_mesh, view_cloud
+from _clouds import box_mesh, cylinder_mesh, top_down_grasp, view_cloud
 from vpenv.geometry import make_pose
 from vpenv.grasp.grasps import GraspSet
 from vpenv.grasp.ground_truth import GroundTruthParams, MeshGroundTruth
@@ -12,16 +12,6 @@ from vpenv.grasp.hand import HandGeometry
 from vpenv.grasp.sampler import CandidateSampler
 
 HAND = HandGeometry()
-
-
-def top_down_grasp(closing, centre_xy=(0.0, 0.0), palm_z=0.21):
-    """A hand approaching straight down, closing along ``closing`` (horizontal), palm at ``palm_z``."""
-    approach = np.array([0.0, 0.0, -1.0])
-    binormal = np.asarray(closing, dtype=np.float64)
-    binormal /= np.linalg.norm(binormal)
-    axis = np.cross(approach, binormal)
-    rot = np.stack([approach, binormal, axis], axis=1)
-    return make_pose(rot, [centre_xy[0], centre_xy[1], palm_z])
 
 
 def grasps(*poses, width=0.05):
@@ -185,3 +175,14 @@ def test_bad_input_raises():
         GroundTruthParams(friction_deg=95)
     with pytest.raises(TypeError, match="GraspSet"):
         MeshGroundTruth(box_mesh(), HAND).label(np.eye(4)[None])
+
+
+def test_labels_do_not_depend_on_the_batch_size():
+    mesh = box_mesh((0.06, 0.10, 0.18))
+    cloud = view_cloud(mesh, [0.25, 0.1, 0.25], [0.0, 0.0, 0.09], width=120, height=90)
+    cands = CandidateSampler().sample(cloud, np.random.default_rng(4), centre=[0.0, 0.0, 0.12], radius=0.08)
+    small = MeshGroundTruth(mesh, HAND, GroundTruthParams(max_pairs=1)).label_details(cands)
+    large = MeshGroundTruth(mesh, HAND, GroundTruthParams(max_pairs=10_000_000)).label_details(cands)
+    np.testing.assert_array_equal(small.label, large.label)
+    np.testing.assert_array_equal(small.viable_left, large.viable_left)
+    np.testing.assert_array_equal(small.closing_points, large.closing_points)

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from test_ground_truth import top_down_grasp
+from _clouds import top_down_grasp
 from vpenv.geometry import make_pose
 from vpenv.grasp.grasps import GraspSet
 from vpenv.grasp.ground_truth import MeshGroundTruth

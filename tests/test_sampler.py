@@ -274,3 +274,13 @@ def test_wider_hand_finds_wider_grasps():
     # The default hand (aperture 8.5 cm) never reports a grasp wider than its aperture.
     assert np.all(narrow.widths <= 0.085)
     assert not np.any((np.abs(narrow.binormals[:, 0]) > 0.95) & (narrow.approaches[:, 2] < -0.95))
+
+
+@pytest.mark.parametrize("axis", ["curvature", "normal"])
+def test_candidates_do_not_depend_on_the_chunk_size(box_view, axis):
+    kw = dict(centre=[0.0, 0.0, 0.12], radius=0.08)
+    small = CandidateSampler(params=SamplerParams(hand_axis=axis, max_pairs=1, num_samples=40)).sample(box_view, np.random.default_rng(5), **kw)
+    large = CandidateSampler(params=SamplerParams(hand_axis=axis, max_pairs=10_000_000, num_samples=40)).sample(box_view, np.random.default_rng(5), **kw)
+    assert len(small) > 20
+    np.testing.assert_array_equal(small.poses, large.poses)
+    np.testing.assert_array_equal(small.widths, large.widths)

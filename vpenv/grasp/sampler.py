@@ -61,7 +61,7 @@ class SamplerParams:
     hand_axis: str = "curvature"
     deepen_step: float = 0.005
     search_radius: float | None = None
-    max_pairs: int = 20_000
+    max_pairs: int = 30_000
 
     def __post_init__(self) -> None:
         if self.hand_axis not in HAND_AXES:
@@ -239,7 +239,7 @@ class CandidateSampler:
         n_o = len(self._angles)
         points32 = np.ascontiguousarray(points.T, dtype=np.float32)
         dense_chunk = max(1, (4 * self.params.max_pairs) // max(n_p, 1))
-        poses, widths, sample_ids, orient_ids = [], [], [], []
+        found = []
         for start in range(0, n_s, dense_chunk):
             stop = min(start + dense_chunk, n_s)
             seg, coords = self._neighbours(points32, frames.samples[start:stop], base[start:stop])
@@ -254,20 +254,31 @@ class CandidateSampler:
                 last = min(last, stop - start)
                 lo, hi = bounds[first], bounds[last]
                 sl = slice(start + first, start + last)
-                out = self._evaluate(seg[lo:hi] - first, coords[:, lo:hi], frames.samples[sl], base[sl])
-                for pose, width, sid, oid in out:
-                    poses.append(pose)
-                    widths.append(width)
-                    sample_ids.append(sid + start + first)
-                    orient_ids.append(oid)
+                for s_idx, *rest in self._evaluate(seg[lo:hi] - first, coords[:, lo:hi], frames.samples[sl], base[sl]):
+                    found.append((s_idx + start + first, *rest))
                 first = last
-        if not poses:
+        if not found:
             return SearchResult(GraspSet.empty(), np.zeros(0, np.int64), np.zeros(0, np.int64), frames)
-        sample_ids_a = np.concatenate(sample_ids)
-        orient_ids_a = np.concatenate(orient_ids)
-        order = np.lexsort((orient_ids_a, sample_ids_a))
-        grasps = GraspSet(np.concatenate(poses)[order], np.concatenate(widths)[order])
-        return SearchResult(grasps, sample_ids_a[order], orient_ids_a[order], frames)
+        s_idx, o_idx, steps, chosen, width = (np.concatenate(col) for col in zip(*found))
+        order = np.lexsort((o_idx, s_idx))
+        s_idx, o_idx, steps, chosen, width = s_idx[order], o_idx[order], steps[order], chosen[order], width[order]
+        return SearchResult(GraspSet(self._poses(frames, base, s_idx, o_idx, steps, chosen), width), s_idx, o_idx, frames)
+
+    def _poses(self, frames: LocalFrames, base: FloatArray, s_idx: NDArray, o_idx: NDArray, steps: NDArray, chosen: NDArray) -> FloatArray:
+        """Hand poses: base frame rotated by the orientation, palm at the deepest bite."""
+        h, p = self.hand, self.params
+        c, s = np.cos(self._angles[o_idx]), np.sin(self._angles[o_idx])
+        rot = np.zeros((len(s_idx), 3, 3))
+        if p.hand_axis == "curvature":
+            rot[:, 0, 0], rot[:, 0, 1], rot[:, 1, 0], rot[:, 1, 1], rot[:, 2, 2] = c, -s, s, c, 1.0
+        else:
+            rot[:, 0, 0], rot[:, 1, 1], rot[:, 1, 2], rot[:, 2, 1], rot[:, 2, 2] = 1.0, c, -s, s, c
+        rotation = base[s_idx] @ rot
+        bottom = h.init_bite + steps * p.deepen_step - h.hand_depth
+        lateral = self._left_lo[chosen] + 0.5 * (h.finger_width + self._step * (p.num_finger_placements - 1))
+        local = np.stack([bottom, lateral, np.zeros(len(s_idx))], axis=1)
+        position = frames.samples[s_idx] + np.einsum("sij,sj->si", rotation, local)
+        return make_pose(rotation, position)
 
     def _neighbours(self, points: NDArray, samples: FloatArray, base: FloatArray) -> tuple[NDArray, NDArray]:
         """(sample, point) pairs within the search radius, in each sample's base hand frame.
@@ -389,15 +400,4 @@ class CandidateSampler:
         if len(idx) == 0:
             return []
         o_idx, s_idx = np.divmod(idx, n_s)
-        c, s = np.cos(self._angles[o_idx]), np.sin(self._angles[o_idx])
-        rot = np.zeros((len(idx), 3, 3))
-        if about_curvature:
-            rot[:, 0, 0], rot[:, 0, 1], rot[:, 1, 0], rot[:, 1, 1], rot[:, 2, 2] = c, -s, s, c, 1.0
-        else:
-            rot[:, 0, 0], rot[:, 1, 1], rot[:, 1, 2], rot[:, 2, 1], rot[:, 2, 2] = 1.0, c, -s, s, c
-        rotation = base[s_idx] @ rot
-        bottom = init_bite + steps[idx] * dstep - depth
-        lateral = self._left_lo[chosen[idx]] + 0.5 * (h.finger_width + step * (n - 1))
-        local = np.stack([bottom, lateral, np.zeros(len(idx))], axis=1)
-        position = samples[s_idx] + np.einsum("sij,sj->si", rotation, local)
-        return [(make_pose(rotation, position), width[idx], s_idx, o_idx)]
+        return [(s_idx, o_idx, steps[idx], chosen[idx], width[idx])]
