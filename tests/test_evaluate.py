@@ -108,3 +108,11 @@ def test_cli_evaluate_writes_results(tmp_path, capsys):
     assert set(res["policies"]) == {"random", "head-on"} and res["config"]["episodes"] == 2
     assert (tmp_path / "score_histograms.png").is_file() and (tmp_path / "topn_accuracy.png").is_file()
     assert main(["evaluate", "--policies", "nobody", "--episodes", "1", "--out", str(tmp_path), "--classifier", "untrained"]) == 2
+
+
+def test_policy_list_keeps_commas_inside_arguments():
+    from vpenv.commands.evaluate import split_policies
+
+    assert split_policies("random, head-on,oracle") == ["random", "head-on", "oracle"]
+    assert split_policies("random,smart:a.npz,b.npz,oracle") == ["random", "smart:a.npz,b.npz", "oracle"]
+    assert split_policies("learned:runs/x.zip") == ["learned:runs/x.zip"]

@@ -25,6 +25,22 @@ def _image_size(text: str) -> tuple[int, int]:
     return w, h
 
 
+def split_policies(text: str) -> list[str]:
+    """Split ``--policies`` on commas, keeping commas inside a policy's argument
+    (``random,smart:a.npz,b.npz`` -> ``["random", "smart:a.npz,b.npz"]``)."""
+    from policies import POLICY_REGISTRY
+
+    specs: list[str] = []
+    for token in (t.strip() for t in text.split(",")):
+        if not token:
+            continue
+        if specs and ":" in specs[-1] and token.partition(":")[0] not in POLICY_REGISTRY:
+            specs[-1] += "," + token
+        else:
+            specs.append(token)
+    return specs
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--object-set", default="boxes", help="boxes, cylinders, pybullet, dir:PATH, or several joined by commas (default: boxes)")
     parser.add_argument("--split", default="test", choices=["train", "test"], help="object split (default: test)")
@@ -47,7 +63,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from vpenv.experiments.evaluate import evaluate_policies, format_table, save_results
 
-    policies = [p.strip() for p in args.policies.split(",") if p.strip()]
+    policies = split_policies(args.policies)
     env_kwargs = {
         "object_set": args.object_set,
         "split": args.split,
