@@ -1,0 +1,12 @@
+"""Gymnasium environments.
+
+* :mod:`vpenv.envs.viewpoint_env`: ``ViewpointGrasp-v0`` (:class:`ViewpointGraspEnv`).
+* :mod:`vpenv.envs.views`: the K candidate views, feasibility, continuous (theta, phi) actions.
+* :mod:`vpenv.envs.observation`: the observation space and its construction.
+* :mod:`vpenv.envs.perception`: the object's points near the target from a depth image.
+* :mod:`vpenv.envs.rendering`: the ``rgb_array`` picture (observer camera + 3-D overlays).
+* :mod:`vpenv.envs.soak`: the soak measurement (memory, PyBullet connections).
+* :mod:`vpenv.envs.replay`: the replay env for fast SB3 training.
+
+Modules are imported on use; ``import vpenv`` only registers the ids.
+"""
