@@ -41,15 +41,19 @@ def test_mean_ci95_t_and_bootstrap():
 
 def test_summary_totals_and_topn_equal_mean_reward():
     records = [
-        {"reward": 0.2, "positives": 3, "true_positives": 2, "detections": 5, "ranked_labels": [True, False, True]},
-        {"reward": 0.0, "positives": 0, "true_positives": 0, "detections": 1, "ranked_labels": []},
+        {"reward": 0.2, "positives": 3, "true_positives": 2, "detections": 5, "ranked_labels": [True, False, True],
+         "ranked_scores": [3.0, 2.0, 0.5]},
+        {"reward": 0.1, "positives": 1, "true_positives": 1, "detections": 1, "ranked_labels": [True], "ranked_scores": [2.5]},
+        {"reward": 0.0, "positives": 0, "true_positives": 0, "detections": 1, "ranked_labels": [], "ranked_scores": []},
     ]
-    s = summarise_episodes(records, topn=(1, 10))
-    assert s["true_positives"] == 2 and s["positives"] == 3 and s["accuracy"] == pytest.approx(2 / 3)
+    s = summarise_episodes(records, topn=(1, 2, 10))
+    assert s["true_positives"] == 3 and s["positives"] == 4 and s["accuracy"] == pytest.approx(3 / 4)
     assert s["topn_accuracy"]["10"] == pytest.approx(s["mean_reward"]) == pytest.approx(0.1)
-    assert s["topn_accuracy"]["1"] == 0.5
-    assert s["episode_mean_accuracy"] == pytest.approx(2 / 3) and s["episodes_with_positives"] == 1
-    np.testing.assert_allclose(topn_curve(records, 3), [0.5, 0.25, 1 / 3])
+    assert s["topn_accuracy"]["1"] == pytest.approx(2 / 3)
+    assert s["episode_mean_accuracy"] == pytest.approx((2 / 3 + 1) / 2) and s["episodes_with_positives"] == 2
+    # pooled: scores 3.0 (T), 2.5 (T), 2.0 (F), 0.5 (T)
+    assert s["topn_accuracy_pooled"] == {"1": 1.0, "2": 1.0, "10": 0.3}
+    np.testing.assert_allclose(topn_curve(records, 3), [2 / 3, 1 / 3, 1 / 3])
 
 
 @pytest.fixture(scope="module")

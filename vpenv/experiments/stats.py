@@ -10,6 +10,8 @@ Definitions used throughout (and in ``results.json``):
 * ``topn_accuracy[n]``: per episode, the number of true positives among the ``n`` highest
   scoring positives divided by ``n`` (missing detections count as misses, exactly like the
   env's reward), averaged over episodes. With ``n = n_top`` it equals the mean reward.
+* ``topn_accuracy_pooled[n]`` (extra): the paper's pooled reading: all positives of all
+  episodes of a policy ranked by score, true positives among the ``n`` best over ``n``.
 """
 
 from __future__ import annotations
@@ -78,6 +80,13 @@ def summarise_episodes(records: Sequence[Mapping], topn: Sequence[int] = DEFAULT
         m, a, b = mean_ci95(per_episode)
         topn_table[str(n)] = m
         topn_ci[str(n)] = [a, b]
+    pooled_scores = np.concatenate([np.asarray(r.get("ranked_scores", []), float).reshape(-1) for r in records])
+    pooled_labels = np.concatenate([np.asarray(r["ranked_labels"], bool).reshape(-1) for r in records])
+    if len(pooled_scores) == len(pooled_labels):
+        pooled_labels = pooled_labels[np.argsort(-pooled_scores, kind="stable")]
+        pooled = {str(n): topn_accuracy(pooled_labels, n) for n in topn}
+    else:  # records without scores: no pooled ranking
+        pooled = {}
     return {
         "episodes": int(len(records)),
         "true_positives": total_tp,
@@ -87,6 +96,7 @@ def summarise_episodes(records: Sequence[Mapping], topn: Sequence[int] = DEFAULT
         "reward_ci95": [lo, hi],
         "topn_accuracy": topn_table,
         "topn_accuracy_ci95": topn_ci,
+        "topn_accuracy_pooled": pooled,
         "detections": int(detections.sum()),
         "episode_mean_accuracy": float(np.mean(true_pos[has_pos] / positives[has_pos])) if has_pos.any() else 0.0,
         "episodes_with_positives": int(has_pos.sum()),
