@@ -357,14 +357,17 @@ class CandidateSampler:
         key = (np.arange(n_o, dtype=np.int32) * (n_s * stride))[:, None] + (seg.astype(np.int32) * stride)[None, :]
         key += lvl
         trash = np.int32(n_o * n_s * stride)
+        # Points between fingers are moved to a second block of bins (arithmetic masking is
+        # several times faster than np.where here).
         if self._n_sub == 1:
             key += slot * np.int32(n_lvl)
-            keys = np.where(frac < ratio, key, trash).ravel()
+            key += (frac >= ratio) * trash
+            keys = key.ravel()
         else:  # overlapping fingers: a point can sit in several slots
             keys = np.concatenate(
-                [np.where(frac + j < ratio, key + np.maximum(slot - j, 0) * np.int32(n_lvl), trash).ravel() for j in range(self._n_sub)]
+                [(key + np.maximum(slot - j, 0) * np.int32(n_lvl) + (frac + j >= ratio) * trash).ravel() for j in range(self._n_sub)]
             )
-        hist = np.bincount(keys, minlength=trash + 1)
+        hist = np.bincount(keys, minlength=2 * int(trash))
         hist = hist[:trash].reshape(n_o * n_s, n_pad, n_lvl)[:, 1:-1]
         hist[:, :, k_max + 1] = 1  # sentinel: an empty slot never collides
         slot_lvl = np.argmax(hist > 0, axis=2)  # first bite level at which the slot collides
@@ -389,10 +392,13 @@ class CandidateSampler:
         mid = (chosen + 0.5 * (1.0 + ratio + n)).reshape(n_o, n_s).astype(f32)
         inside = np.abs(t - np.repeat(mid, counts, axis=1)) < f32(0.5 * (n - 1.0 - ratio))
         inside &= lvl <= np.repeat(steps.reshape(n_o, n_s).astype(np.int8), counts, axis=1)
+        outside = (~inside) * f32(1e9)  # t lies in [0, n_pad]: 1e9 marks "not in the region"
         t_min = np.full((n_o, n_s), np.inf)
         t_max = np.full((n_o, n_s), -np.inf)
-        t_min[:, has_pairs] = np.minimum.reduceat(np.where(inside, t, f32(np.inf)), starts, axis=1)
-        t_max[:, has_pairs] = np.maximum.reduceat(np.where(inside, t, f32(-np.inf)), starts, axis=1)
+        t_min[:, has_pairs] = np.minimum.reduceat(t + outside, starts, axis=1)
+        t_max[:, has_pairs] = np.maximum.reduceat(t - outside, starts, axis=1)
+        t_min[t_min > 1e8] = np.inf
+        t_max[t_max < -1e8] = -np.inf
         width = ((t_max - t_min) * step).ravel()
         with np.errstate(invalid="ignore"):
             keep = ok & np.isfinite(width) & (width <= h.max_aperture)
