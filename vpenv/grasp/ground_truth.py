@@ -154,7 +154,7 @@ class MeshGroundTruth:
         self._hand_radius = float(np.linalg.norm(half))
         # Batch size: surface points within the hand's sphere of a flat patch, per grasp.
         per_grasp = len(self._points) / float(mesh.area) * math.pi * self._hand_radius**2
-        self._group_size = max(1, int(p.max_pairs / max(per_grasp, 1.0)))
+        self._group_size = min(4096, max(1, int(p.max_pairs / max(per_grasp, 1.0))))
         # Probes for "buried in the solid": along the middle of each finger and of the palm.
         xs = np.array([0.2, 0.5, 0.8]) * h.hand_depth
         y_f = 0.5 * (h.inner_diameter + h.finger_width)
@@ -253,11 +253,11 @@ class MeshGroundTruth:
         """Exact box tests of a batch of grasps against the surface points near each."""
         h, p = self.hand, self.params
         f32 = np.float32
-        m = len(idx)
+        m = len(idx)  # at most 4096: the radix sort below keys grasps as int16
         pairs = cKDTree(centres[idx]).sparse_distance_matrix(self._tree, self._hand_radius, output_type="ndarray")
         if len(pairs) == 0:
             return
-        g, j = pairs["i"].astype(np.intp), pairs["j"].astype(np.intp)
+        g, j = np.asarray(pairs["i"], dtype=np.intp), np.asarray(pairs["j"], dtype=np.intp)
         # Hand-frame coordinates of each pair: one matrix product over the points involved
         # (columns approach, binormal, axis of every grasp), then a gather per coordinate.
         used = np.zeros(len(self._points), dtype=bool)
@@ -280,8 +280,8 @@ class MeshGroundTruth:
         in_palm = (x > f32(-p.palm_thickness) + tol) & (x < -tol) & (ay < half_out - tol)
         details.collision[idx] = np.bincount(g[slab & (in_finger | in_palm)], minlength=m) > 0
         closing = np.flatnonzero((np.abs(z) < f32(h.hand_height)) & (x > 0) & (x < f32(h.hand_depth)) & (ay < half_in))
-        closing = closing[np.argsort(g[closing], kind="stable")]
-        g, j, x, y, z = g[closing], j[closing], x[closing], y[closing], z[closing]
+        closing = closing[np.argsort(g[closing].astype(np.int16), kind="stable")]  # radix sort
+        g, j, x, y, z, flat = g[closing], j[closing], x[closing], y[closing], z[closing], flat[closing]
         count = np.bincount(g, minlength=m)
         details.closing_points[idx] = count
         if len(g) == 0:
@@ -297,7 +297,7 @@ class MeshGroundTruth:
         details.width[idx] = width
         # Friction cone: the outward normal of a contact on the -y side must point to -y (towards
         # the left finger), within friction_deg; likewise +y on the right.
-        n_y = np.einsum("pi,pi->p", self._normals32[j], r32[:, :, 1][g])
+        n_y = (self._normals32[rows] @ r32[:, :, 1].T).ravel()[flat // 3]  # normal . binormal
         cos_fc = f32(math.cos(math.radians(p.friction_deg)))
         band = f32(p.extremal_band)
         left = (y < y_min[g] + band) & (-n_y > cos_fc)
