@@ -107,3 +107,34 @@ def test_config_validation():
         GenerationConfig(min_distance=0.1)
     with pytest.raises(ValueError, match="views_per_object"):
         GenerationConfig(views_per_object=0)
+
+
+@pytest.mark.slow
+def test_parallel_generation_matches_serial_including_lazy_meshes():
+    config = GenerationConfig(**{**TINY, "objects": "boxes,pybullet", "max_per_set": 1, "views_per_object": 1})
+    serial = generate_dataset(config, workers=1, progress=False)
+    parallel = generate_dataset(config, workers=2, progress=False)
+    assert list(serial["object_names"]) == list(parallel["object_names"])
+    np.testing.assert_array_equal(serial["labels"], parallel["labels"])
+    np.testing.assert_array_equal(serial["images"], parallel["images"])
+
+
+def test_merge_requires_same_objects_and_concatenates(tiny_dataset):
+    from vpenv.grasp.dataset import merge_datasets
+
+    data, _ = tiny_dataset
+    merged = merge_datasets([data, data])
+    assert len(merged["labels"]) == 2 * len(data["labels"])
+    assert list(merged["object_names"]) == list(data["object_names"])
+    assert json.loads(str(merged["config"]))["summary"]["train"]["positives"] == 2 * int(data["labels"][data["split"] == 0].sum())
+    other = dict(data, object_names=data["object_names"][::-1])
+    with pytest.raises(ValueError, match="same objects"):
+        merge_datasets([data, other])
+
+
+def test_view_seed_changes_views_not_objects():
+    base = GenerationConfig(**{**TINY, "max_per_set": 1, "views_per_object": 1})
+    a = generate_dataset(base, workers=1, progress=False)
+    b = generate_dataset(GenerationConfig(**{**TINY, "max_per_set": 1, "views_per_object": 1, "view_seed": 5}), workers=1, progress=False)
+    assert list(a["object_names"]) == list(b["object_names"])
+    assert len(a["labels"]) != len(b["labels"]) or not np.array_equal(a["images"], b["images"])

@@ -45,8 +45,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--max-per-class", type=int, default=16, help="examples per class kept per view (default: 16)")
     g.add_argument("--roi-radius", type=float, default=0.08, help="ball around a random surface point, m (default: 0.08)")
     g.add_argument("--workers", type=int, default=1, help="worker processes (default: 1)")
-    g.add_argument("--seed", type=int, default=0)
+    g.add_argument("--seed", type=int, default=0, help="seeds the object choice and (unless --view-seed) the views")
+    g.add_argument("--view-seed", type=int, default=None, help="seed of the views only: more views of the same objects")
     g.add_argument("--no-progress", action="store_true")
+
+    m = sub.add_parser("merge", help="concatenate datasets of the same objects (different --view-seed)")
+    m.add_argument("files", nargs="+", help="datasets written by `vpenv detector generate`")
+    m.add_argument("--out", required=True, help="merged dataset to write (.npz)")
 
     t = sub.add_parser("train", help="train LeNet per channel variant", description=DESCRIPTION)
     t.add_argument("--data", required=True, help="dataset written by `vpenv detector generate`")
@@ -79,6 +84,8 @@ def run(args: argparse.Namespace) -> int:
         return _generate(args)
     if action == "train":
         return _train(args)
+    if action == "merge":
+        return _merge(args)
     if action == "eval":
         return _eval(args)
     print("usage: vpenv detector {generate,train,eval} ...", file=sys.stderr)
@@ -94,6 +101,8 @@ def _command_line(args: argparse.Namespace) -> str:
         flag = "--" + key.replace("_", "-")
         if value is True:
             parts.append(flag)
+        elif isinstance(value, list) and key == "files":
+            parts += [str(v) for v in value]
         elif isinstance(value, list):
             parts += [flag, ",".join(str(v) for v in value)]
         else:
@@ -121,6 +130,7 @@ def _generate(args: argparse.Namespace) -> int:
         num_samples=args.num_samples,
         max_per_class=args.max_per_class,
         seed=args.seed,
+        view_seed=args.view_seed,
     )
     t0 = time.perf_counter()
     data = generate_dataset(config, workers=args.workers, progress=not args.no_progress)
@@ -134,6 +144,25 @@ def _generate(args: argparse.Namespace) -> int:
     path = save_dataset(args.out, data)
     print(json.dumps(info["summary"], indent=2))
     print(f"wrote {path} ({path.stat().st_size / 1e6:.1f} MB, {len(data['labels'])} examples) in {seconds:.0f} s")
+    return 0
+
+
+def _merge(args: argparse.Namespace) -> int:
+    from vpenv.grasp.dataset import dataset_info, load_dataset, merge_datasets, save_dataset
+
+    try:
+        merged = merge_datasets([load_dataset(f) for f in args.files])
+    except ValueError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
+    info = dataset_info(merged)
+    info["command"] = _command_line(args)
+    import numpy as np
+
+    merged["config"] = np.asarray(json.dumps(info))
+    path = save_dataset(args.out, merged)
+    print(json.dumps(info["summary"], indent=2))
+    print(f"wrote {path} ({len(merged['labels'])} examples)")
     return 0
 
 
@@ -168,6 +197,7 @@ def _train(args: argparse.Namespace) -> int:
         info["test"] = by_category.get("all")
         info["test_by_category"] = {k: v for k, v in by_category.items() if k != "all"}
         info["weights_file"] = path.name
+        info["command"] = _command_line(args)
         info["weights_bytes"] = path.stat().st_size
         variants[str(channels)] = info
         test = info["test"] or {}
@@ -224,7 +254,8 @@ def render_card(card: dict) -> str:
         "## How they were made",
         "",
         f"- Data: `{card.get('dataset', {}).get('command', 'vpenv detector generate ...')}`",
-        f"- Training: `{card.get('command')}` (seed {card.get('seed')})",
+        "- Training (seed {}): ".format(card.get("seed"))
+        + "; ".join(sorted({f"`{v.get('command', card.get('command'))}`" for v in card["variants"].values()})),
         f"- Objects: `{gen.get('objects')}` (train split for training, test split held out), "
         f"at most {gen.get('max_per_set')} per set; {gen.get('views_per_object')} views per training object, "
         f"{gen.get('test_views_per_object') or gen.get('views_per_object')} per test object, "

@@ -66,6 +66,7 @@ class GenerationConfig:
     max_per_class: int = 16
     image_size: int = 60
     seed: int = 0
+    view_seed: int | None = None  # seeds the views only (objects from ``seed``); None = seed
 
     def __post_init__(self) -> None:
         if self.views_per_object < 1:
@@ -134,7 +135,8 @@ def generate_object(task: tuple[int, int, str, GenerationConfig]) -> dict[str, N
 
     position, object_index, split, config = task
     model = _cached_objects(config, split)[position]
-    rng = np.random.default_rng([config.seed, SPLIT_CODES[split], object_index])
+    view_seed = config.seed if config.view_seed is None else config.view_seed
+    rng = np.random.default_rng([view_seed, SPLIT_CODES[split], object_index])
     hand = HandGeometry()
     sampler = CandidateSampler(hand, SamplerParams(num_samples=config.num_samples))
     params = ImageParams(size=config.image_size, channels=15)
@@ -256,7 +258,7 @@ def generate_dataset(
         if results
         else np.zeros(0, np.int8),
     }
-    rng = np.random.default_rng([config.seed, 99])
+    rng = np.random.default_rng([config.seed if config.view_seed is None else config.view_seed, 99])
     raw = {s: _counts(data["labels"][data["split"] == c]) for s, c in SPLIT_CODES.items()}
     keep = balance(data["labels"], data["split"], rng)
     data = {k: v[keep] for k, v in data.items()}
@@ -327,3 +329,25 @@ def load_dataset(path: str | os.PathLike) -> dict[str, NDArray]:
 def dataset_info(data: dict[str, NDArray]) -> dict[str, Any]:
     """The JSON stored in ``config`` (generation settings and summary)."""
     return json.loads(str(data["config"]))
+
+
+def merge_datasets(parts: list[dict[str, NDArray]]) -> dict[str, NDArray]:
+    """Concatenate datasets generated for the same objects (same ``objects``, ``max_per_set``
+    and ``seed``; different ``view_seed``), e.g. to add views to an existing file."""
+    if not parts:
+        raise ValueError("nothing to merge")
+    first = parts[0]
+    for other in parts[1:]:
+        if list(other["object_names"]) != list(first["object_names"]) or list(other["object_splits"]) != list(
+            first["object_splits"]
+        ):
+            raise ValueError("datasets to merge must cover the same objects (same objects, max_per_set, seed)")
+        if other["images"].shape[1:] != first["images"].shape[1:]:
+            raise ValueError("datasets to merge must have the same image shape")
+    merged = {k: np.concatenate([p[k] for p in parts]) for k in ("images", "labels", "object_index", "view_index", "split", "widths")}
+    for key in ("object_names", "object_categories", "object_splits"):
+        merged[key] = first[key]
+    infos = [dataset_info(p) for p in parts]
+    summary = summarise(merged)
+    merged["config"] = np.asarray(json.dumps({"parts": infos, "summary": summary, "generation": infos[0].get("generation")}))
+    return merged

@@ -1,0 +1,45 @@
+"""The shipped classifier weights: present, loadable safely, described by their card."""
+
+import json
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from vpenv.grasp.classifier import default_channels, default_weights_path, load_default_classifier
+
+ASSETS = Path(str(resources.files("vpenv") / "assets"))
+
+
+def test_card_lists_every_variant_with_test_metrics():
+    card = json.loads((ASSETS / "classifier.json").read_text())
+    assert card["default_channels"] in (15, 12, 3)
+    assert set(card["variants"]) == {"15", "12", "3"}
+    for key, variant in card["variants"].items():
+        path = ASSETS / variant["weights_file"]
+        assert path.is_file() and path.stat().st_size == variant["weights_bytes"]
+        assert path.stat().st_size < 5_000_000
+        assert variant["test"]["n"] > 0 and 0.0 <= variant["test"]["accuracy"] <= 1.0
+    text = (ASSETS / "classifier.md").read_text()
+    assert "vpenv detector train" in text and "vpenv detector generate" in text
+
+
+@pytest.mark.parametrize("channels", [15, 12, 3])
+def test_shipped_weights_load_and_score(channels):
+    clf = load_default_classifier(channels)
+    assert clf.channels == channels and clf.image_size == 60
+    scores = clf.scores(np.zeros((2, channels, 60, 60), dtype=np.uint8))
+    assert scores.shape == (2,) and np.all(np.isfinite(scores))
+    assert default_weights_path(channels).is_file()
+
+
+def test_default_classifier_is_the_card_default():
+    assert load_default_classifier().channels == default_channels()
+
+
+def test_wrong_channel_request_for_a_shipped_file_fails_clearly(tmp_path):
+    from vpenv.grasp.classifier import GraspClassifier
+
+    with pytest.raises(ValueError, match="channel mismatch"):
+        GraspClassifier.load(default_weights_path(3), channels=15)
