@@ -239,6 +239,9 @@ class CandidateSampler:
         n_o = len(self._angles)
         points32 = np.ascontiguousarray(points.T, dtype=np.float32)
         dense_chunk = max(1, (4 * self.params.max_pairs) // max(n_p, 1))
+        # Pairs per sub-chunk: each pair is evaluated in every orientation; rotating about the
+        # normal, only about a third of the (uncropped) pairs lie within the hand's height.
+        per_chunk = max(1, self.params.max_pairs // (n_o if self.params.hand_axis == "curvature" else max(1, n_o // 3)))
         found = []
         for start in range(0, n_s, dense_chunk):
             stop = min(start + dense_chunk, n_s)
@@ -249,7 +252,7 @@ class CandidateSampler:
             bounds = np.concatenate([[0], np.cumsum(counts)])
             first = 0
             while first < stop - start:
-                limit = bounds[first] + max(self.params.max_pairs // n_o, 1)
+                limit = bounds[first] + per_chunk
                 last = max(first + 1, int(np.searchsorted(bounds, limit, side="right")) - 1)
                 last = min(last, stop - start)
                 lo, hi = bounds[first], bounds[last]
@@ -327,20 +330,28 @@ class CandidateSampler:
         n_pairs = len(seg)
         if n_pairs == 0:
             return []
-        counts = np.bincount(seg, minlength=n_s)
+        n_os = n_o * n_s
+        # One matrix product gives u and t for every orientation (rows of u, then of t). The
+        # (orientation, sample) pairs are laid out flat, each (o, s) segment contiguous.
+        ut = self._ut_rows @ xyz1
+        if about_curvature:
+            u, t = ut[:n_o].ravel(), ut[n_o:].ravel()
+            os_index = ((np.arange(n_o, dtype=np.int32) * n_s)[:, None] + seg.astype(np.int32)[None, :]).ravel()
+            counts = np.tile(np.bincount(seg, minlength=n_s), n_o)
+        else:  # rotating about the approach moves points in and out of the hand's height
+            o_i, p_i = np.nonzero(np.abs(self._z_rows @ xyz1) < f32(h.hand_height))
+            u, t = ut[o_i, p_i], ut[n_o + o_i, p_i]
+            os_index = (o_i * n_s + seg[p_i]).astype(np.int32)
+            counts = np.bincount(os_index, minlength=n_os)
         has_pairs = counts > 0
         starts = (np.cumsum(counts) - counts)[has_pairs]
-
-        # One matrix product gives u and t for every orientation: rows (o) of u, then of t.
-        ut = self._ut_rows @ xyz1
-        u, t = ut[:n_o], ut[n_o:]
-        if not about_curvature:  # points outside the rotated hand height do not exist for it
-            u[np.abs(self._z_rows @ xyz1) >= f32(h.hand_height)] = np.inf
+        if len(u) == 0:
+            return []
 
         # Palm: a point behind the palm at the initial bite rules the orientation out; at least
         # one point must lie in front of the initial fingertip line.
-        u_min = np.full((n_o, n_s), np.inf)
-        u_min[:, has_pairs] = np.minimum.reduceat(u, starts, axis=1)
+        u_min = np.full(n_os, np.inf)
+        u_min[has_pairs] = np.minimum.reduceat(u, starts)
         min_x = init_bite + (u_min - 1.0) * dstep
         usable = (min_x >= init_bite - depth) & (min_x < init_bite)
         if not np.any(usable):
@@ -354,25 +365,25 @@ class CandidateSampler:
         slot = whole.astype(np.int32)  # padded slot = grid slot + 1
         frac = t - whole
         stride = n_pad * n_lvl
-        key = (np.arange(n_o, dtype=np.int32) * (n_s * stride))[:, None] + (seg.astype(np.int32) * stride)[None, :]
+        key = os_index * np.int32(stride)
         key += lvl
-        trash = np.int32(n_o * n_s * stride)
+        trash = np.int32(n_os * stride)
         # Points between fingers are moved to a second block of bins (arithmetic masking is
         # several times faster than np.where here).
         if self._n_sub == 1:
             key += slot * np.int32(n_lvl)
             key += (frac >= ratio) * trash
-            keys = key.ravel()
+            keys = key
         else:  # overlapping fingers: a point can sit in several slots
             keys = np.concatenate(
-                [(key + np.maximum(slot - j, 0) * np.int32(n_lvl) + (frac + j >= ratio) * trash).ravel() for j in range(self._n_sub)]
+                [key + np.maximum(slot - j, 0) * np.int32(n_lvl) + (frac + j >= ratio) * trash for j in range(self._n_sub)]
             )
         hist = np.bincount(keys, minlength=2 * int(trash))
-        hist = hist[:trash].reshape(n_o * n_s, n_pad, n_lvl)[:, 1:-1]
+        hist = hist[:trash].reshape(n_os, n_pad, n_lvl)[:, 1:-1]
         hist[:, :, k_max + 1] = 1  # sentinel: an empty slot never collides
         slot_lvl = np.argmax(hist > 0, axis=2)  # first bite level at which the slot collides
         left_lvl, right_lvl = slot_lvl[:, :n], slot_lvl[:, n - 1 :]
-        free = (left_lvl > 0) & (right_lvl > 0) & usable.reshape(-1, 1)
+        free = (left_lvl > 0) & (right_lvl > 0) & usable[:, None]
         count = free.sum(axis=1)
         ok = count > 0
         if not np.any(ok):
@@ -380,26 +391,26 @@ class CandidateSampler:
         # Middle free placement (GPD: the ceil(count / 2)-th one).
         rank = np.cumsum(free, axis=1)
         chosen = np.argmax(free & (rank == ((count + 1) // 2)[:, None]), axis=1)
-        rows = np.arange(n_o * n_s)
+        rows = np.arange(n_os)
         # Push forward: deepest level with the chosen fingers free and nothing behind the palm.
         with np.errstate(invalid="ignore"):
-            palm_lvl = np.floor((min_x.ravel() + depth - init_bite) / dstep + 1e-6)
+            palm_lvl = np.floor((min_x + depth - init_bite) / dstep + 1e-6)
         palm_lvl = np.where(np.isfinite(palm_lvl), palm_lvl, 0.0)
         steps = np.minimum(np.minimum(left_lvl[rows, chosen], right_lvl[rows, chosen]) - 1, palm_lvl)
         steps = np.where(ok, np.clip(steps, 0, k_max), -1).astype(np.intp)
         # Closing region: between the inner faces (t in (chosen + 1 + ratio, chosen + n)), from
         # the palm to the fingertips (level <= steps).
-        mid = (chosen + 0.5 * (1.0 + ratio + n)).reshape(n_o, n_s).astype(f32)
-        inside = np.abs(t - np.repeat(mid, counts, axis=1)) < f32(0.5 * (n - 1.0 - ratio))
-        inside &= lvl <= np.repeat(steps.reshape(n_o, n_s).astype(np.int8), counts, axis=1)
+        mid = (chosen + 0.5 * (1.0 + ratio + n)).astype(f32)
+        inside = np.abs(t - np.repeat(mid, counts)) < f32(0.5 * (n - 1.0 - ratio))
+        inside &= lvl <= np.repeat(steps.astype(np.int8), counts)
         outside = (~inside) * f32(1e9)  # t lies in [0, n_pad]: 1e9 marks "not in the region"
-        t_min = np.full((n_o, n_s), np.inf)
-        t_max = np.full((n_o, n_s), -np.inf)
-        t_min[:, has_pairs] = np.minimum.reduceat(t + outside, starts, axis=1)
-        t_max[:, has_pairs] = np.maximum.reduceat(t - outside, starts, axis=1)
+        t_min = np.full(n_os, np.inf)
+        t_max = np.full(n_os, -np.inf)
+        t_min[has_pairs] = np.minimum.reduceat(t + outside, starts)
+        t_max[has_pairs] = np.maximum.reduceat(t - outside, starts)
         t_min[t_min > 1e8] = np.inf
         t_max[t_max < -1e8] = -np.inf
-        width = ((t_max - t_min) * step).ravel()
+        width = (t_max - t_min) * step
         with np.errstate(invalid="ignore"):
             keep = ok & np.isfinite(width) & (width <= h.max_aperture)
         idx = np.nonzero(keep)[0]
