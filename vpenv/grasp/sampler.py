@@ -238,7 +238,9 @@ class CandidateSampler:
         n_s, n_p = len(base), len(points)
         n_o = len(self._angles)
         points32 = np.ascontiguousarray(points.T, dtype=np.float32)
-        dense_chunk = max(1, (4 * self.params.max_pairs) // max(n_p, 1))
+        # Samples per dense neighbour search: (samples x points x 3) float32 stays below ~0.5 MB
+        # (larger temporaries are several times slower per element on the machines measured).
+        dense_chunk = max(1, (4 * self.params.max_pairs) // (3 * max(n_p, 1)))
         # Pairs per sub-chunk: each pair is evaluated in every orientation; rotating about the
         # normal, only about a third of the (uncropped) pairs lie within the hand's height.
         per_chunk = max(1, self.params.max_pairs // (n_o if self.params.hand_axis == "curvature" else max(1, n_o // 3)))
