@@ -186,3 +186,14 @@ def test_labels_do_not_depend_on_the_batch_size():
     np.testing.assert_array_equal(small.label, large.label)
     np.testing.assert_array_equal(small.viable_left, large.viable_left)
     np.testing.assert_array_equal(small.closing_points, large.closing_points)
+
+
+def test_sample_true_picks_a_true_grasp_at_random():
+    truth = MeshGroundTruth(box_mesh((0.06, 0.10, 0.18)), HAND)
+    good = top_down_grasp([1, 0, 0])
+    bad = top_down_grasp([1, 0, 0], centre_xy=(1.0, 1.0))
+    mixed = grasps(bad, good, bad, bad, good, bad)
+    picks = {truth.sample_true(mixed, np.random.default_rng(seed), batch=2) for seed in range(12)}
+    assert picks == {1, 4}
+    assert truth.sample_true(grasps(bad, bad), np.random.default_rng(0)) is None
+    assert truth.sample_true(GraspSet.empty(), np.random.default_rng(0)) is None

@@ -206,6 +206,24 @@ class MeshGroundTruth:
         """``(N,)`` bool: which grasps are true grasps on this mesh."""
         return self.label_details(grasps).label
 
+    def sample_true(self, grasps: GraspSet, rng: np.random.Generator, batch: int = 32) -> int | None:
+        """Index of a uniformly random true grasp among ``grasps`` (``None`` if there is none).
+
+        Labels the grasps in random order, ``batch`` at a time, and stops at the first batch
+        holding a true grasp: picking a target grasp costs a fraction of labelling them all.
+        """
+        if not isinstance(rng, np.random.Generator):
+            raise TypeError(f"rng must be a numpy.random.Generator, got {type(rng).__name__}")
+        if batch < 1:
+            raise ValueError(f"batch must be positive, got {batch}")
+        order = rng.permutation(len(grasps))
+        for start in range(0, len(order), batch):
+            chunk = order[start : start + batch]
+            hits = chunk[self.label(grasps.subset(chunk))]
+            if len(hits):
+                return int(hits[0])
+        return None
+
     def label_details(self, grasps: GraspSet) -> LabelDetails:
         """Labels with the reason for each (collision, table, width, viable contacts)."""
         if not isinstance(grasps, GraspSet):
