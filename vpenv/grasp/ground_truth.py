@@ -275,7 +275,7 @@ class MeshGroundTruth:
         pairs = cKDTree(centres[idx]).sparse_distance_matrix(self._tree, self._hand_radius, output_type="ndarray")
         if len(pairs) == 0:
             return
-        g, j = np.asarray(pairs["i"], dtype=np.intp), np.asarray(pairs["j"], dtype=np.intp)
+        g, j = np.ascontiguousarray(pairs["i"], dtype=np.intp), np.ascontiguousarray(pairs["j"], dtype=np.intp)
         # Hand-frame coordinates of each pair: one matrix product over the points involved
         # (columns approach, binormal, axis of every grasp), then a gather per coordinate.
         used = np.zeros(len(self._points), dtype=bool)
