@@ -284,3 +284,13 @@ def test_candidates_do_not_depend_on_the_chunk_size(box_view, axis):
     assert len(small) > 20
     np.testing.assert_array_equal(small.poses, large.poses)
     np.testing.assert_array_equal(small.widths, large.widths)
+
+
+def test_search_at_samples_away_from_the_cloud(box_view):
+    sampler = CandidateSampler()
+    pts, nrm = sampler.preprocess(box_view, [0.0, 0.0, 0.12], 0.08)
+    samples = np.vstack([pts[:5], [[2.0, 2.0, 2.0]]])  # the last one has no neighbours
+    result = sampler.search(pts, nrm, samples)
+    assert len(result.frames) == 6
+    assert not np.any(result.sample_index == 5)
+    np.testing.assert_allclose(np.linalg.norm(result.frames.normals, axis=1), 1.0, atol=1e-9)
