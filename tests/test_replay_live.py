@@ -46,6 +46,7 @@ def test_card_records_provenance(live_replay, tmp_path):
     assert card["env_kwargs"]["object_set"] == "boxes" and card["ms_per_view_evaluation"] > 0
     assert card["summary"]["mean_reward_oracle"] >= card["summary"]["mean_reward_random_view"]
     assert replay_env_kwargs(live_replay)["split"] == "test"
+    assert card["classifier_weights"] == {"classifier": "untrained"}
 
 
 def test_workers_do_not_change_the_replay(live_replay):

@@ -532,6 +532,7 @@ def policy_card(train_card: dict[str, Any], replay_card: dict[str, Any] | None =
             f"- mean reward in the replay: random view {summary.get('mean_reward_random_view', float('nan')):.3f}, "
             f"best fixed view {summary.get('mean_reward_best_fixed_view', float('nan')):.3f}, "
             f"oracle {summary.get('mean_reward_oracle', float('nan')):.3f}",
+            f"- classifier weights: `{json.dumps(replay_card.get('classifier_weights'))}`",
         ]
     if train_card.get("evaluations"):
         lines += ["", "## Learning curve (live held-out episodes)", "", "| timesteps | mean reward | std | success rate |", "|---:|---:|---:|---:|"]

@@ -420,6 +420,28 @@ def _collect_chunk(env_id: str, env_kwargs: dict[str, Any], seeds: list[int]) ->
         env.close()
 
 
+def classifier_provenance(env_kwargs: dict[str, Any]) -> dict[str, Any]:
+    """Which classifier weights an env with ``env_kwargs`` scores with (file and sha256).
+
+    The replay's rewards depend on them: a replay is only consistent with live episodes that
+    use the same weights.
+    """
+    import hashlib  # noqa: PLC0415
+
+    choice = env_kwargs.get("classifier")
+    if choice == "untrained":
+        return {"classifier": "untrained"}
+    if choice is None:
+        from vpenv.grasp.classifier import default_channels, default_weights_path  # noqa: PLC0415
+
+        path = default_weights_path(default_channels())
+    else:
+        path = Path(choice)
+    if not path.is_file():
+        return {"classifier": str(path), "sha256": None}
+    return {"classifier": str(path.name if choice is None else path), "sha256": hashlib.sha256(path.read_bytes()).hexdigest()}
+
+
 def collect_replay(
     env_kwargs: dict[str, Any] | None = None,
     episodes: int = 200,
@@ -502,6 +524,7 @@ def collect_replay(
         "wall_time_s": round(wall, 2),
         "views_evaluated": evaluated,
         "ms_per_view_evaluation": round(1000.0 * view_seconds / max(evaluated, 1), 2),
+        "classifier_weights": classifier_provenance(env_kwargs),
         "vpenv_version": __version__,
         "created_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
         "summary": data.summary(),
