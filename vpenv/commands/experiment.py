@@ -39,6 +39,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     off.add_argument("--num-samples", type=int, default=200, help="detector samples per view (default: 200)")
     off.add_argument("--noise", default="none", choices=["none", "gaussian"], help="depth noise (default: none)")
     off.add_argument("--sampler", default="curvature", choices=["curvature", "normal"], help="detector variant (default: curvature)")
+    off.add_argument("--classifier", default=None, help="classifier weights file (default: the shipped asset)")
     off.add_argument("--maps", nargs="*", default=None, help="map files for the Fig. 4 panel (default: the shipped maps)")
     off.add_argument("--no-progress", action="store_true", help="no progress bars")
 
@@ -58,11 +59,14 @@ def run(args: argparse.Namespace) -> int:
         "noise": args.noise,
         "sampler": args.sampler,
     }
+    if args.classifier:
+        env_kwargs["classifier"] = args.classifier
     command = (
         f"vpenv experiment offline --episodes {args.episodes} --seed {args.seed} --out {shlex.quote(args.out)} "
         f"--workers {args.workers} --object-sets {','.join(sets)} --policies {','.join(policies)} "
         f"--num-views {args.num_views} --image-size {args.image_size[0]}x{args.image_size[1]} "
         f"--num-samples {args.num_samples} --noise {args.noise} --sampler {args.sampler}"
+        + (f" --classifier {shlex.quote(args.classifier)}" if args.classifier else "")
     )
     summary = run_offline(
         args.out, episodes=args.episodes, seed=args.seed, workers=args.workers, object_sets=sets,
