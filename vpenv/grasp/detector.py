@@ -27,7 +27,7 @@ from numpy.typing import NDArray
 from vpenv.grasp.classifier import GraspClassifier
 from vpenv.grasp.grasps import GraspSet
 from vpenv.grasp.images import ImageParams, grasp_images
-from vpenv.grasp.sampler import CandidateSampler
+from vpenv.grasp.sampler import CandidateSampler, TargetNeighbourhood
 from vpenv.pointcloud import PointCloud
 
 KeepFilter = Callable[[GraspSet], NDArray[np.bool_]]
@@ -43,7 +43,8 @@ class Detection:
             classifier is set) and ``labels`` (when ground truth is given).
         num_points: points the hand search saw (after crop and voxelisation).
         num_samples: sample points drawn.
-        num_found: candidates the hand search found (before ``keep``).
+        num_found: candidates the hand search found (before ``keep``; with ``neighbourhood``,
+            those inside it).
         num_kept: candidates left after ``keep`` (= ``len(candidates)``).
         threshold: score above which a candidate is a positive.
         timings: milliseconds per stage (see module docstring).
@@ -137,6 +138,7 @@ class GraspDetector:
         keep: KeepFilter | None = None,
         ground_truth=None,
         return_images: bool = False,
+        neighbourhood: TargetNeighbourhood | None = None,
     ) -> Detection:
         """Sample candidates on ``cloud``, filter, image, score and (optionally) label them.
 
@@ -149,6 +151,9 @@ class GraspDetector:
             ground_truth: optional object with ``label(GraspSet) -> bool array``
                 (:class:`vpenv.grasp.ground_truth.MeshGroundTruth`).
             return_images: keep the grasp images in the result.
+            neighbourhood: optional target neighbourhood: the hand search skips the hands that
+                cannot land in it and returns only candidates inside it (the same candidates
+                as searching everything and filtering with ``neighbourhood.mask``).
 
         Returns an empty :class:`Detection` (never raises from deep inside numpy) for an empty
         cloud, a cloud of NaNs, a single point, or a cloud without normals.
@@ -164,7 +169,7 @@ class GraspDetector:
         n_samples = min(self.sampler.params.num_samples, len(points))
         if n_samples:
             index = np.sort(rng.choice(len(points), size=n_samples, replace=False))
-            found = self.sampler.search(points, normals, points[index]).grasps
+            found = self.sampler.search(points, normals, points[index], neighbourhood).grasps
         else:
             found = GraspSet.empty()
         timings["sampling"] = _ms(t0)

@@ -11,6 +11,15 @@ are gathered once (points within the search radius, and for the ``curvature`` ax
 cropped to the hand's height since rotating about that axis leaves height unchanged), and each
 orientation is a handful of array passes with per-sample segment reductions. Python loops run
 only over orientations, finger-overlap offsets and chunks of samples.
+
+Near-target search (:class:`TargetNeighbourhood`): a hand's rotation is fixed by its sample's
+local frame and its orientation before the finger-placement and push-forward search, which only
+move it along its binormal and approach. Hands whose rotation is farther than the
+neighbourhood's angle from the target (symmetric under 180 deg about the approach), or whose
+grasp centre cannot reach the target's whatever placement and depth the search picks, are
+dropped before any collision test; the survivors are searched as usual and filtered with
+:func:`vpenv.geometry.neighbourhood_mask`. Every hand is searched independently of the others,
+so the result equals the full search followed by that filter.
 """
 
 from __future__ import annotations
@@ -21,7 +30,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
-from vpenv.geometry import make_pose
+from vpenv.geometry import grasp_centre, grasp_rotation_distance, make_pose, neighbourhood_mask
 from vpenv.grasp.grasps import GraspSet
 from vpenv.grasp.hand import HandGeometry
 from vpenv.grasp.local_frames import LocalFrames, compute_local_frames, estimate_normals, voxelize
@@ -77,6 +86,49 @@ class SamplerParams:
                 raise ValueError(f"SamplerParams.{name} must be a positive integer, got {value!r}")
         if self.search_radius is not None and not self.search_radius > 0:
             raise ValueError(f"search_radius must be positive or None, got {self.search_radius}")
+
+
+#: Slack on the prefilter's bounds (rad, m): far above float64 rounding, far below any real
+#: margin, so a hand at the neighbourhood's boundary is never dropped by rounding.
+_PREFILTER_SLACK = 1e-9
+
+
+class TargetNeighbourhood:
+    """The neighbourhood of a target grasp (:func:`vpenv.geometry.neighbourhood_mask`).
+
+    Given to :meth:`CandidateSampler.sample` / :meth:`CandidateSampler.search`, the hand search
+    only returns candidates inside it (and skips the hands that cannot end up inside it). It is
+    also a ``GraspSet -> bool mask`` callable, usable as a detector ``keep`` filter.
+
+    Args:
+        target_pose: ``(4, 4)`` target hand pose (world).
+        hand_depth: hand depth that places the grasp centre (``HandGeometry.hand_depth``).
+        max_distance: grasp-centre distance (m).
+        max_angle: orientation angle (rad), symmetric under 180 deg about the approach.
+    """
+
+    def __init__(self, target_pose: NDArray, hand_depth: float, max_distance: float = 0.02, max_angle: float = float(np.deg2rad(20.0))) -> None:
+        pose = np.array(target_pose, dtype=np.float64)
+        if pose.shape != (4, 4) or not np.all(np.isfinite(pose)):
+            raise ValueError(f"target_pose must be a finite (4, 4) pose, got shape {pose.shape}")
+        for name, value in (("hand_depth", hand_depth), ("max_distance", max_distance), ("max_angle", max_angle)):
+            if not (np.isfinite(value) and value > 0):
+                raise ValueError(f"TargetNeighbourhood.{name} must be positive, got {value}")
+        self.target_pose = pose
+        self.hand_depth = float(hand_depth)
+        self.max_distance = float(max_distance)
+        self.max_angle = float(max_angle)
+        self.centre = grasp_centre(pose, self.hand_depth)
+
+    def __repr__(self) -> str:
+        return (f"TargetNeighbourhood(centre={np.round(self.centre, 4).tolist()}, max_distance={self.max_distance}, "
+                f"max_angle={self.max_angle:.4f}, hand_depth={self.hand_depth})")
+
+    def mask(self, grasps: GraspSet) -> NDArray[np.bool_]:
+        """Which of ``grasps`` lie in the neighbourhood (exact test)."""
+        return neighbourhood_mask(self.target_pose, grasps.poses, self.hand_depth, self.max_distance, self.max_angle)
+
+    __call__ = mask
 
 
 @dataclass
@@ -146,6 +198,18 @@ class CandidateSampler:
             t_rows = np.stack([zero, cos / self._step, sin / self._step, one * t0], 1)
         self._ut_rows = np.concatenate([u_rows, t_rows]).astype(np.float32)
         self._z_rows = np.stack([zero, -sin, cos, zero], 1).astype(np.float32)
+        # Rotation of each orientation in the base hand frame (as in _poses).
+        rot = np.zeros((p.num_orientations, 3, 3))
+        if p.hand_axis == "curvature":
+            rot[:, 0, 0], rot[:, 0, 1], rot[:, 1, 0], rot[:, 1, 1], rot[:, 2, 2] = cos, -sin, sin, cos, 1.0
+        else:
+            rot[:, 0, 0], rot[:, 1, 1], rot[:, 1, 2], rot[:, 2, 1], rot[:, 2, 2] = 1.0, cos, -sin, sin, cos
+        self._orientation_rotations = rot
+        # Where the palm can end up relative to the sample, in the hand frame: x (bottom) over the
+        # push-forward steps 0..k_max, y (lateral) over the finger placements, z = 0.
+        self._bottom_range = (h.init_bite - h.hand_depth, h.init_bite + self._k_max * p.deepen_step - h.hand_depth)
+        lateral = self._left_lo + 0.5 * (h.finger_width + self._step * (n - 1))
+        self._lateral_range = (float(lateral.min()), float(lateral.max()))
 
     @property
     def search_radius(self) -> float:
@@ -199,13 +263,16 @@ class CandidateSampler:
         rng: np.random.Generator,
         centre: NDArray | None = None,
         radius: float | None = None,
+        neighbourhood: TargetNeighbourhood | None = None,
     ) -> GraspSet:
         """Grasp candidates on ``cloud`` (optionally only within ``radius`` of ``centre``).
 
-        Returns an empty :class:`GraspSet` when nothing usable is left (empty cloud, all NaN,
-        nothing inside the crop, no collision-free hand).
+        With ``neighbourhood``, only the candidates inside it are returned (exactly those the
+        full search followed by ``neighbourhood.mask`` gives; hands that cannot be inside it are
+        never searched). Returns an empty :class:`GraspSet` when nothing usable is left (empty
+        cloud, all NaN, nothing inside the crop, no collision-free hand).
         """
-        return self.sample_with_info(cloud, rng, centre, radius).grasps
+        return self.sample_with_info(cloud, rng, centre, radius, neighbourhood).grasps
 
     def sample_with_info(
         self,
@@ -213,6 +280,7 @@ class CandidateSampler:
         rng: np.random.Generator,
         centre: NDArray | None = None,
         radius: float | None = None,
+        neighbourhood: TargetNeighbourhood | None = None,
     ) -> SearchResult:
         """Like :meth:`sample`, also returning each grasp's sample index and the local frames."""
         if not isinstance(rng, np.random.Generator):
@@ -220,22 +288,102 @@ class CandidateSampler:
         pts, normals = self.preprocess(cloud, centre, radius)
         n_samples = min(self.params.num_samples, len(pts))
         index = np.sort(rng.choice(len(pts), size=n_samples, replace=False)) if n_samples else np.zeros(0, np.int64)
-        return self.search(pts, normals, pts[index])
+        return self.search(pts, normals, pts[index], neighbourhood)
 
-    def search(self, points: FloatArray, normals: FloatArray, samples: FloatArray) -> SearchResult:
-        """Local frames and hand search at ``samples`` over the (preprocessed) ``points``."""
+    def search(
+        self, points: FloatArray, normals: FloatArray, samples: FloatArray, neighbourhood: TargetNeighbourhood | None = None
+    ) -> SearchResult:
+        """Local frames and hand search at ``samples`` over the (preprocessed) ``points``.
+
+        With ``neighbourhood``, only hands that can land inside it are searched and only the
+        candidates inside it are returned (see the module docstring); the result's ``frames``
+        are then NaN for the samples that :meth:`reachable_samples` rules out (never computed).
+        """
+        if neighbourhood is not None and not isinstance(neighbourhood, TargetNeighbourhood):
+            raise TypeError(f"neighbourhood must be a TargetNeighbourhood or None, got {type(neighbourhood).__name__}")
         points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
         normals = np.asarray(normals, dtype=np.float64).reshape(-1, 3)
         samples = np.asarray(samples, dtype=np.float64).reshape(-1, 3)
-        frames = compute_local_frames(points, normals, samples, self.params.nn_radius)
-        if len(samples) == 0 or len(points) == 0:
+        if neighbourhood is None or len(samples) == 0 or len(points) == 0:
+            frames = compute_local_frames(points, normals, samples, self.params.nn_radius)
+            if len(samples) == 0 or len(points) == 0:
+                return SearchResult(GraspSet.empty(), np.zeros(0, np.int64), np.zeros(0, np.int64), frames)
+            return self._hand_search(points, frames)
+        # Frames only where a hand may reach the target (each frame depends on its sample alone).
+        near = np.nonzero(self.reachable_samples(samples, neighbourhood))[0]
+        near_frames = compute_local_frames(points, normals, samples[near], self.params.nn_radius)
+        frames = LocalFrames(samples, *(np.full((len(samples), 3), np.nan) for _ in range(3)))
+        frames.normals[near], frames.binormals[near], frames.curvature_axes[near] = (
+            near_frames.normals, near_frames.binormals, near_frames.curvature_axes)
+        if len(near) == 0:
             return SearchResult(GraspSet.empty(), np.zeros(0, np.int64), np.zeros(0, np.int64), frames)
-        return self._hand_search(points, frames)
+        found = self._hand_search(points, near_frames, self.reachable_hands(near_frames, neighbourhood))
+        index = np.nonzero(neighbourhood.mask(found.grasps))[0]
+        return SearchResult(found.grasps.subset(index), near[found.sample_index[index]], found.orientation_index[index], frames)
+
+    def hand_rotations(self, frames: LocalFrames) -> FloatArray:
+        """``(S, O, 3, 3)`` rotation of every (sample, orientation) hand (fixed before the search)."""
+        return np.einsum("sij,ojk->soik", frames.hand_base_rotations(), self._orientation_rotations)
+
+    def _centre_rectangle(self, hand_depth: float) -> tuple[float, float, float, float]:
+        """``(x_lo, x_hi, y_lo, y_hi)``: the grasp centres the search can give, in the hand frame
+        relative to the sample (``z = 0``): x over the push-forward steps, y over the placements."""
+        x_lo, x_hi = (b + hand_depth / 2.0 for b in self._bottom_range)
+        return x_lo, x_hi, self._lateral_range[0], self._lateral_range[1]
+
+    def reachable_samples(self, samples: FloatArray, neighbourhood: TargetNeighbourhood) -> NDArray[np.bool_]:
+        """``(S,)``: which samples may have a hand inside ``neighbourhood`` (before their frames).
+
+        A hand within ``max_angle`` of the target's rotation ``R_t`` (or of ``R_t`` turned 180 deg
+        about the approach, ``R_t F``) moves any hand-frame offset ``v`` by at most
+        ``2 sin(max_angle / 2) |v|`` from ``R_t v`` (``R_t F v``). So a sample whose centre
+        rectangle, placed with ``R_t`` and with ``R_t F``, stays farther than
+        ``max_distance + 2 sin(max_angle / 2) max|v|`` from the target centre has no hand inside.
+        """
+        nb = neighbourhood
+        x_lo, x_hi, y_lo, y_hi = self._centre_rectangle(nb.hand_depth)
+        reach = math.hypot(max(abs(x_lo), abs(x_hi)), max(abs(y_lo), abs(y_hi)))
+        bound = nb.max_distance + 2.0 * math.sin(min(nb.max_angle, math.pi) / 2.0) * reach + _PREFILTER_SLACK
+        local = (nb.centre - np.asarray(samples, dtype=np.float64).reshape(-1, 3)) @ nb.target_pose[:3, :3]
+        dx = np.maximum(np.maximum(x_lo - local[:, 0], local[:, 0] - x_hi), 0.0)
+        gap2 = dx * dx + local[:, 2] ** 2
+        best = np.full(len(local), np.inf)
+        for lo, hi in ((y_lo, y_hi), (-y_hi, -y_lo)):  # R_t and R_t F (F negates y and z; z = 0 stays)
+            dy = np.maximum(np.maximum(lo - local[:, 1], local[:, 1] - hi), 0.0)
+            best = np.minimum(best, dy * dy)
+        return gap2 + best <= bound * bound
+
+    def reachable_hands(self, frames: LocalFrames, neighbourhood: TargetNeighbourhood) -> NDArray[np.bool_]:
+        """``(S, O)``: which hands can end up inside ``neighbourhood`` (a conservative test).
+
+        A hand is kept when its rotation is within ``max_angle`` of the target's (symmetric) and
+        the target's grasp centre lies within ``max_distance`` of the set of grasp centres its
+        finger placements and push-forward steps can give: ``sample + R (x, y, 0)`` with ``x``
+        from the shallowest to the deepest bite plus half the hand depth and ``y`` over the
+        placements' lateral offsets (a rectangle containing every centre the search can pick).
+        Both bounds carry a 1e-9 slack, so rounding never drops a hand on the boundary.
+        """
+        nb = neighbourhood
+        rot = self.hand_rotations(frames)  # (S, O, 3, 3)
+        angle = grasp_rotation_distance(nb.target_pose[:3, :3], rot)
+        local = np.einsum("soji,sj->soi", rot, nb.centre - frames.samples)  # target centre in each hand frame
+        x_lo, x_hi, y_lo, y_hi = self._centre_rectangle(nb.hand_depth)
+        dx = np.maximum(np.maximum(x_lo - local[..., 0], local[..., 0] - x_hi), 0.0)
+        dy = np.maximum(np.maximum(y_lo - local[..., 1], local[..., 1] - y_hi), 0.0)
+        gap2 = dx * dx + dy * dy + local[..., 2] ** 2
+        return (angle <= nb.max_angle + _PREFILTER_SLACK) & (gap2 <= (nb.max_distance + _PREFILTER_SLACK) ** 2)
 
     # ------------------------------------------------------------------ hand search
-    def _hand_search(self, points: FloatArray, frames: LocalFrames) -> SearchResult:
+    def _hand_search(self, points: FloatArray, frames: LocalFrames, allowed: NDArray[np.bool_] | None = None) -> SearchResult:
+        """Hand search of every (sample, orientation) hand, or of those ``allowed`` ``(S, O)``."""
         base = frames.hand_base_rotations()  # (S, 3, 3)
-        n_s, n_p = len(base), len(points)
+        active = np.arange(len(base)) if allowed is None else np.nonzero(allowed.any(axis=1))[0]
+        if len(active) == 0:
+            return SearchResult(GraspSet.empty(), np.zeros(0, np.int64), np.zeros(0, np.int64), frames)
+        # Only samples with a hand to search take part (all of them without a filter).
+        act_samples, act_base = frames.samples[active], base[active]
+        act_allowed = None if allowed is None else np.ascontiguousarray(allowed[active].T)  # (O, S_active)
+        n_s, n_p = len(active), len(points)
         n_o = len(self._angles)
         points32 = np.ascontiguousarray(points.T, dtype=np.float32)
         # Samples per dense neighbour search: (samples x points x 3) float32 stays below ~0.5 MB
@@ -247,7 +395,7 @@ class CandidateSampler:
         found = []
         for start in range(0, n_s, dense_chunk):
             stop = min(start + dense_chunk, n_s)
-            seg, coords = self._neighbours(points32, frames.samples[start:stop], base[start:stop])
+            seg, coords = self._neighbours(points32, act_samples[start:stop], act_base[start:stop])
             # Split into sub-chunks of about max_pairs (pair, orientation) elements, so that the
             # per-pair arrays stay in cache.
             counts = np.bincount(seg, minlength=stop - start)
@@ -259,8 +407,9 @@ class CandidateSampler:
                 last = min(last, stop - start)
                 lo, hi = bounds[first], bounds[last]
                 sl = slice(start + first, start + last)
-                for s_idx, *rest in self._evaluate(seg[lo:hi] - first, coords[:, lo:hi], frames.samples[sl], base[sl]):
-                    found.append((s_idx + start + first, *rest))
+                sub_allowed = None if act_allowed is None else act_allowed[:, sl]
+                for s_idx, *rest in self._evaluate(seg[lo:hi] - first, coords[:, lo:hi], act_samples[sl], act_base[sl], sub_allowed):
+                    found.append((active[s_idx + start + first], *rest))
                 first = last
         if not found:
             return SearchResult(GraspSet.empty(), np.zeros(0, np.int64), np.zeros(0, np.int64), frames)
@@ -305,7 +454,7 @@ class CandidateSampler:
         xyz1[0], xyz1[1], xyz1[2] = x_all[near], y_all[near], z_all[near]
         return seg, xyz1
 
-    def _evaluate(self, seg: NDArray, xyz1: NDArray, samples: FloatArray, base: FloatArray) -> list:
+    def _evaluate(self, seg: NDArray, xyz1: NDArray, samples: FloatArray, base: FloatArray, allowed: NDArray | None = None) -> list:
         """Hand search for a few samples, all orientations at once, from their neighbour pairs.
 
         Every (orientation ``o``, sample ``s``, neighbour) triple is reduced to two numbers:
@@ -315,7 +464,8 @@ class CandidateSampler:
         right finger ``i`` slot ``n - 1 + i``: the two finger rows share one grid of pitch
         ``(outer_diameter - finger_width) / (n - 1)``). A histogram over (o, s, slot, level)
         then gives every finger's collision-free depth. ``xyz1`` is float32 ``(4, P)``: the pairs'
-        base-frame coordinates and a row of ones.
+        base-frame coordinates and a row of ones. ``allowed`` ``(O, S)`` (optional) restricts the
+        search to those hands; each hand's result is the same with or without it.
         """
         h, p = self.hand, self.params
         f32 = np.float32
@@ -336,12 +486,15 @@ class CandidateSampler:
         # One matrix product gives u and t for every orientation (rows of u, then of t). The
         # (orientation, sample) pairs are laid out flat, each (o, s) segment contiguous.
         ut = self._ut_rows @ xyz1
-        if about_curvature:
+        if about_curvature and allowed is None:
             u, t = ut[:n_o].ravel(), ut[n_o:].ravel()
             os_index = ((np.arange(n_o, dtype=np.int32) * n_s)[:, None] + seg.astype(np.int32)[None, :]).ravel()
             counts = np.tile(np.bincount(seg, minlength=n_s), n_o)
         else:  # rotating about the approach moves points in and out of the hand's height
-            o_i, p_i = np.nonzero(np.abs(self._z_rows @ xyz1) < f32(h.hand_height))
+            take = allowed[:, seg] if about_curvature else np.abs(self._z_rows @ xyz1) < f32(h.hand_height)
+            if not about_curvature and allowed is not None:
+                take &= allowed[:, seg]
+            o_i, p_i = np.nonzero(take)
             u, t = ut[o_i, p_i], ut[n_o + o_i, p_i]
             os_index = (o_i * n_s + seg[p_i]).astype(np.int32)
             counts = np.bincount(os_index, minlength=n_os)
