@@ -41,6 +41,7 @@ from vpenv.envs.observation import CATEGORIES, build_observation, depth_to_uint8
 from vpenv.envs.rendering import BLUE, GREEN, GREY, RED, YELLOW, ObserverCamera, draw_points, draw_segments, frustum_segments, hand_segments
 from vpenv.grasp.grasps import GraspSet
 from vpenv.grasp.hand import HandGeometry
+from vpenv.grasp.sampler import TargetNeighbourhood
 
 TARGET_MODES = ("ground_truth", "first_view")
 ACTION_TYPES = ("discrete", "continuous")
@@ -517,6 +518,11 @@ class ViewpointGraspEnv(gym.Env):
 
         return keep
 
+    def _target_neighbourhood(self) -> TargetNeighbourhood:
+        """The target's neighbourhood: the detector never searches hands that cannot land in it
+        (exact: the same candidates as the full search filtered by :meth:`_keep_filter`)."""
+        return TargetNeighbourhood(self._target_pose, self.hand.hand_depth, self.neighbourhood_distance, self.neighbourhood_angle)
+
     def _choose_target(self, placed, rng: np.random.Generator):
         """``(pose, label, depth_obs, first_view_position)`` of a target, or ``None`` if none found."""
         if self.target_mode == "ground_truth":
@@ -651,7 +657,8 @@ class ViewpointGraspEnv(gym.Env):
             return ViewOutcome(0.0, 0, 0, 0, float(theta), float(phi), np.zeros(0), np.zeros(0, bool), True,
                                position, lifted, timings, GraspSet.empty())
         detection = self.detector.detect(near, rng, centre=centre, radius=self.roi_radius,
-                                         keep=self._keep_filter(), ground_truth=self._ground_truth_for(self._placed))
+                                         keep=self._keep_filter(), ground_truth=self._ground_truth_for(self._placed),
+                                         neighbourhood=self._target_neighbourhood())
         for stage, ms in detection.timings.items():
             if stage != "total":
                 timings[stage] = float(ms)
