@@ -15,6 +15,15 @@ candidates per second. Two scorings are measured:
 The issue's throughput ratio is ``(sampling + ground truth + images + classification) / render``
 (preprocess included in sampling) for both scorings.
 
+``env_view``: the env's own near-target step on the same scene, measured side by side in one
+loop (every repeat renders and detects once per variant): the render as the env does it (table
+hidden from the wrist camera: it cannot occlude the object, and TinyRenderer skips it) and as a
+plain render of the scene (table drawn), the env's ROI cloud (object pixels in the 8 cm ball),
+then detection with the target neighbourhood given to the hand search (``prefilter``, what the
+env runs) and with the full hand search filtered afterwards (``full_search``, the env before the
+prefilter). Both give the same candidates; the medians of each stage, their sum and the sum's
+ratio to each render are reported.
+
 ``--cloud FILE.pcd --camera X,Y,Z``: run the detector alone on an ASCII PCD (fields x y z) at
 100 and 500 samples on one thread, and print the figures beside GPD's reference timings for
 ``box_view.pcd`` (``shared/bench/README.md``).
@@ -106,7 +115,7 @@ def _box_scene_figures(args: argparse.Namespace) -> dict:
     from vpenv.grasp.detector import GraspDetector
     from vpenv.grasp.ground_truth import MeshGroundTruth
     from vpenv.grasp.hand import HandGeometry
-    from vpenv.grasp.sampler import CandidateSampler, SamplerParams
+    from vpenv.grasp.sampler import CandidateSampler, SamplerParams, TargetNeighbourhood
     from vpenv.objects import ObjectModel
     from vpenv.sim import CameraIntrinsics, DepthCamera, Scene
 
@@ -118,7 +127,7 @@ def _box_scene_figures(args: argparse.Namespace) -> dict:
     camera = DepthCamera(CameraIntrinsics(width=width, height=height))
     figures: dict = {"scene": {"box_half_extents": BOX_HALF_EXTENTS, "image": [width, height], "distance_m": args.distance}}
     with Scene(table=True) as scene:
-        placed = scene.add_object(model, np.random.default_rng(args.seed), position_xy=(0.0, 0.0), yaw=0.0, xy_range=0.0, stable_pose="most_probable", collision="none")
+        placed = scene.add_object(model, np.random.default_rng(args.seed), position_xy=(0.0, 0.0), yaw=0.0, xy_range=0.0, stable_pose="upright", collision="none")
         centre = placed.mesh_world.bounds.mean(axis=0)
         direction = np.array([0.35, 0.15, 0.30]) - np.array([0.0, 0.0, 0.09])
         position = centre + args.distance * direction / np.linalg.norm(direction)
@@ -147,12 +156,14 @@ def _box_scene_figures(args: argparse.Namespace) -> dict:
         figures["render_ms"] = _median(render_ms)
         figures["cloud_ms"] = _median(cloud_ms)
         figures["cloud_points"] = len(cloud)
+        neighbourhood = TargetNeighbourhood(target, hand.hand_depth)
         for mode, keep in (("full", None), ("near_target", near_target)):
             runs = []
             for r in range(args.repeats):
                 rng = np.random.default_rng([args.seed, r])
                 t0 = time.perf_counter()
-                det = detector.detect(cloud, rng, centre=target_centre, radius=args.roi_radius, keep=keep, ground_truth=truth)
+                det = detector.detect(cloud, rng, centre=target_centre, radius=args.roi_radius, keep=keep, ground_truth=truth,
+                                      neighbourhood=neighbourhood if keep is not None else None)
                 wall = (time.perf_counter() - t0) * 1e3
                 runs.append((det, wall))
             timing = {stage: _median([d.timings[stage] for d, _ in runs]) for stage in runs[0][0].timings}
@@ -171,8 +182,66 @@ def _box_scene_figures(args: argparse.Namespace) -> dict:
                 "candidates_per_s": _median([d.num_found / max(w, 1e-9) * 1e3 for d, w in runs]),
                 "ratio_to_render": work / figures["render_ms"],
             }
+        figures["env_view"] = _env_view_figures(args, scene, placed, camera, detector, truth, target, neighbourhood)
     figures["classifier_channels"] = classifier.channels
     return figures
+
+
+ENV_STAGES = ("preprocess", "sampling", "ground_truth", "images", "classification")
+
+
+def _env_view_figures(args, scene, placed, camera, detector, truth, target, neighbourhood) -> dict:
+    """The env's near-target step from 0.3 m, render and detection side by side (module doc)."""
+    from vpenv.envs.perception import roi_cloud
+
+    centre = neighbourhood.centre
+    direction = np.array([0.35, 0.15, 0.30]) - np.array([0.0, 0.0, 0.09])
+    position = centre + args.distance * direction / np.linalg.norm(direction)
+    table_rgba = {True: [0.6, 0.5, 0.4, 1.0], False: [0.6, 0.5, 0.4, 0.0]}
+    ms: dict[str, list[float]] = {"render_scene": [], "render_env": [], "roi_cloud": []}
+    counts: dict[str, list] = {}
+    same = True
+    for r in range(args.repeats + 1):  # the first round warms up
+        row: dict[str, float] = {}
+        for table in (True, False):
+            scene.client.changeVisualShape(scene.table_id, -1, rgbaColor=table_rgba[table])
+            t0 = time.perf_counter()
+            image = camera.render(scene, position, centre)
+            row["render_scene" if table else "render_env"] = (time.perf_counter() - t0) * 1e3
+        t0 = time.perf_counter()
+        cloud = roi_cloud(image, centre, args.roi_radius, placed.body_id)
+        row["roi_cloud"] = (time.perf_counter() - t0) * 1e3
+        found = {}
+        for variant, nb in (("prefilter", neighbourhood), ("full_search", None)):
+            det = detector.detect(cloud, np.random.default_rng([args.seed, r]), centre=centre, radius=args.roi_radius,
+                                  keep=neighbourhood, ground_truth=truth, neighbourhood=nb)
+            found[variant] = det
+            for stage in ENV_STAGES:
+                row[f"{variant}.{stage}"] = det.timings[stage]
+            row[f"{variant}.sum"] = sum(det.timings[stage] for stage in ENV_STAGES)
+            counts.setdefault(variant, []).append((det.num_points, det.num_samples, det.num_found, det.num_kept,
+                                                   int(det.candidates.labels.sum()), det.num_positives))
+        a, b = found["prefilter"].candidates, found["full_search"].candidates
+        same &= bool(np.array_equal(a.poses, b.poses) and np.array_equal(a.scores, b.scores) and np.array_equal(a.labels, b.labels))
+        if r > 0:
+            for key, value in row.items():
+                ms.setdefault(key, []).append(value)
+    scene.client.changeVisualShape(scene.table_id, -1, rgbaColor=table_rgba[True])
+    med = {key: _median(values) for key, values in ms.items()}
+    out: dict = {"camera_distance_m": args.distance, "roi_radius_m": args.roi_radius, "render_scene_ms": med["render_scene"],
+                 "render_env_ms": med["render_env"], "roi_cloud_ms": med["roi_cloud"], "same_candidates": same}
+    for variant in ("prefilter", "full_search"):
+        points, samples, found_n, kept, valid, positives = (int(v) for v in np.median(np.array(counts[variant]), axis=0))
+        total = med[f"{variant}.sum"]
+        out[variant] = {
+            "timings_ms": {stage: med[f"{variant}.{stage}"] for stage in ENV_STAGES},
+            "sum_ms": total,
+            "ratio_to_render_env": total / med["render_env"],
+            "ratio_to_render_scene": total / med["render_scene"],
+            "points": points, "samples": samples, "hand_search_found": found_n, "scored": kept,
+            "valid": valid, "positives": positives,
+        }
+    return out
 
 
 def _cloud_figures(args: argparse.Namespace) -> dict:
@@ -249,6 +318,20 @@ def run(args: argparse.Namespace) -> int:
                 f"   ms: preprocess {t['preprocess']:.1f}, sampling {t['sampling']:.1f}, ground truth {t['ground_truth']:.1f}, "
                 f"images {t['images']:.1f}, classification {t['classification']:.1f}, detection {m['detection_ms']:.1f}; "
                 f"(work)/render = {m['ratio_to_render']:.2f}"
+            )
+        e = s["env_view"]
+        print(
+            f"[env_view] render as the env does (no table) {e['render_env_ms']:.1f} ms, with the table {e['render_scene_ms']:.1f} ms, "
+            f"ROI cloud {e['roi_cloud_ms']:.1f} ms; same candidates with and without the prefilter: {e['same_candidates']}"
+        )
+        for variant in ("prefilter", "full_search"):
+            v = e[variant]
+            t = v["timings_ms"]
+            print(
+                f"   {variant}: ms preprocess {t['preprocess']:.1f}, sampling {t['sampling']:.1f}, ground truth {t['ground_truth']:.1f}, "
+                f"images {t['images']:.1f}, classification {t['classification']:.1f}; sum {v['sum_ms']:.1f}; "
+                f"sum/render {v['ratio_to_render_env']:.2f} (env render), {v['ratio_to_render_scene']:.2f} (with table); "
+                f"{v['samples']} samples, {v['scored']} scored, {v['valid']} valid, {v['positives']} positives"
             )
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
