@@ -144,3 +144,19 @@ def test_detector_neighbourhood_equals_keep_filter(scenes):
     np.testing.assert_array_equal(fast.candidates.poses, slow.candidates.poses)
     np.testing.assert_array_equal(fast.candidates.scores, slow.candidates.scores)
     np.testing.assert_array_equal(fast.candidates.labels, slow.candidates.labels)
+
+
+def test_local_frames_do_not_depend_on_the_other_samples(scenes):
+    """Frames computed for a subset of samples equal those rows of the frames of all samples,
+    bit for bit (the near-target search computes frames only where a hand may reach)."""
+    from vpenv.grasp.local_frames import compute_local_frames
+
+    sampler = CandidateSampler()
+    _name, _mesh, cloud, look = scenes[1]
+    pts, nrm = sampler.preprocess(cloud, look, ROI)
+    samples = pts[np.random.default_rng(4).choice(len(pts), 150, replace=False)]
+    every = compute_local_frames(pts, nrm, samples)
+    pick = np.random.default_rng(5).permutation(150)[:37]
+    some = compute_local_frames(pts, nrm, samples[pick])
+    for name in ("normals", "binormals", "curvature_axes"):
+        np.testing.assert_array_equal(getattr(some, name), getattr(every, name)[pick])

@@ -43,7 +43,11 @@ def _radius_adjacency(query: FloatArray, points: FloatArray, radius: float, tree
     tree = cKDTree(points) if tree is None else tree
     pairs = cKDTree(query).sparse_distance_matrix(tree, radius, output_type="ndarray")
     data = np.ones(len(pairs), dtype=np.float64)
-    return sparse.csr_matrix((data, (pairs["i"], pairs["j"])), shape=(len(query), len(points)))
+    adj = sparse.csr_matrix((data, (pairs["i"], pairs["j"])), shape=(len(query), len(points)))
+    # Sorted columns: each row's sums then run in point order, so a query's result does not
+    # depend on which other queries were asked with it (the near-target search relies on it).
+    adj.sort_indices()
+    return adj
 
 
 def voxelize(
