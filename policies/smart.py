@@ -58,9 +58,18 @@ class SmartPolicy(BaseViewpointPolicy):
         """Policy for ``env`` (used by :func:`policies.make_policy`).
 
         ``arg`` (the text after ``smart:``) is a comma-separated list of map files, each used for
-        the category recorded in it; without it the shipped maps of the env's sampler are used.
+        the category recorded in it, and/or ``map=NAME`` to maximise another of the five maps
+        (e.g. ``smart:map=tp``); without files the shipped maps of the env's sampler are used.
         """
-        return cls(env.action_space, maps=_maps_from_arg(arg), **_variant_kwargs(cls, env))
+        files, options = _split_arg(arg)
+        kwargs = _variant_kwargs(cls, env)
+        if "map" in options:
+            if cls is not SmartPolicy:
+                raise ValueError(f"{cls.__name__} has a fixed map; map= is an option of smart")
+            kwargs["map_name"] = options.pop("map")
+        if options:
+            raise ValueError(f"unknown smart-policy options {sorted(options)}; known: map")
+        return cls(env.action_space, maps=_maps_from_arg(",".join(files) if files else None), **kwargs)
 
     def category(self, obs: dict[str, NDArray]) -> str:
         """The object category named by the observation's one-hot ``category``."""
@@ -84,6 +93,19 @@ class SmartPolicy(BaseViewpointPolicy):
 def _variant_kwargs(cls: type, env) -> dict:
     kwargs = getattr(getattr(env, "unwrapped", env), "kwargs", {}) or {}
     return {"sampler": kwargs.get("sampler", "curvature")}
+
+
+def _split_arg(arg: str | None) -> tuple[list[str], dict[str, str]]:
+    """``"a.npz,map=tp"`` -> ``(["a.npz"], {"map": "tp"})``."""
+    files: list[str] = []
+    options: dict[str, str] = {}
+    for token in (t.strip() for t in (arg or "").split(",") if t.strip()):
+        key, sep, value = token.partition("=")
+        if sep and "/" not in key and not key.endswith(".npz"):
+            options[key] = value
+        else:
+            files.append(token)
+    return files, options
 
 
 def _maps_from_arg(arg: str | None) -> dict[str, ViewpointMaps] | None:

@@ -118,3 +118,21 @@ def test_make_policy_builds_smart_from_map_files(tmp_path):
     assert smart.act(obs) == int(np.argmax(local @ geometry.angles_to_direction(-2.0, -0.2)))
     with pytest.raises(ValueError, match="two map files"):
         make_policy(f"smart:{paths[0]},{paths[0]}", env)
+
+
+def test_smart_spec_can_choose_another_map(tmp_path):
+    from types import SimpleNamespace
+
+    from policies import make_policy
+
+    vm = _peaked_maps(1.0, 0.3, acc_theta=-1.5, acc_phi=0.5)
+    vm.info["category"] = "box"
+    path = vm.save(tmp_path / "b.npz")
+    env = SimpleNamespace(action_space=spaces.Discrete(64), kwargs={})
+    env.unwrapped = env
+    assert make_policy(f"smart:{path},map=accuracy", env).map_name == "accuracy"
+    assert make_policy(f"smart:map=tp,{path}", env).map_name == "tp"
+    with pytest.raises(ValueError, match="unknown smart-policy options"):
+        make_policy(f"smart:{path},bandwidth=2", env)
+    with pytest.raises(ValueError, match="fixed map"):
+        make_policy(f"accuracy-map:{path},map=tp", env)

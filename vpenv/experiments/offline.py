@@ -324,7 +324,7 @@ def run_offline(
         seed: seed of the first episode.
         workers: processes for the episodes.
         object_sets: object sets to run (test split).
-        policies: policy specs.
+        policies: policy specs; ``NAME=SPEC`` names a spec (e.g. ``tp-map=smart:map=tp``).
         env_kwargs: extra ``ViewpointGraspEnv`` keyword arguments (e.g. ``image_size``).
         maps_files: maps for the Fig. 4 plot (default: the shipped maps).
         command: the command line, recorded in the report.
@@ -345,10 +345,15 @@ def run_offline(
 
     named: dict[str, str] = {}
     for spec in policies:
-        name = str(spec).strip().partition(":")[0]  # "smart:maps.npz" is reported as "smart"
+        spec = str(spec).strip()
+        head, eq, rest = spec.partition("=")
+        if eq and ":" not in head:  # "tp-map=smart:map=tp": an explicit name for a spec
+            name, spec = head, rest
+        else:
+            name = spec.partition(":")[0]  # "smart:maps.npz" is reported as "smart"
         if name in named:
             raise ValueError(f"policy {name!r} given twice ({named[name]!r} and {spec!r})")
-        named[name] = str(spec).strip()
+        named[name] = spec
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     start = time.perf_counter()
