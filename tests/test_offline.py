@@ -131,3 +131,18 @@ def test_cached_runs_are_reused_only_with_the_same_key(tmp_path):
     assert offline._load_run(tmp_path, "cylinders", "random", key) is None
     smart = offline._run_key({"object_set": "boxes", "sampler": "normal"}, "smart", 4, 0)
     assert any("maps_boxes_normal" in k for k in smart["assets"])  # smart runs depend on their maps
+
+
+def test_policy_names():
+    named = offline.name_policies(["random", "smart:a.npz,b.npz", "tp-map=smart:map=tp"])
+    assert named == {"random": "random", "smart": "smart:a.npz,b.npz", "tp-map": "smart:map=tp"}
+    with pytest.raises(ValueError, match="given twice"):
+        offline.name_policies(["smart", "smart:a.npz"])
+
+
+def test_cli_policy_splitting():
+    from vpenv.commands.experiment import split_policies
+
+    assert split_policies("random,smart:a.npz,b.npz,tp-map=smart:map=tp,oracle") == [
+        "random", "smart:a.npz,b.npz", "tp-map=smart:map=tp", "oracle"]
+    assert split_policies("smart:a.npz,map=tp") == ["smart:a.npz,map=tp"]

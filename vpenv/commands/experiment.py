@@ -25,6 +25,24 @@ def _image_size(text: str) -> tuple[int, int]:
     return w, h
 
 
+def split_policies(text: str) -> list[str]:
+    """Split ``--policies`` on commas, keeping commas inside a policy's argument
+    (``random,smart:a.npz,b.npz,tp-map=smart:map=tp`` -> three specs)."""
+    from policies import POLICY_REGISTRY
+
+    specs: list[str] = []
+    for token in (t.strip() for t in text.split(",")):
+        if not token:
+            continue
+        head, eq, rest = token.partition("=")
+        named = bool(eq) and ":" not in head and rest.partition(":")[0] in POLICY_REGISTRY
+        if specs and ":" in specs[-1] and not named and token.partition(":")[0] not in POLICY_REGISTRY:
+            specs[-1] += "," + token
+        else:
+            specs.append(token)
+    return specs
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     sub = parser.add_subparsers(dest="experiment", metavar="EXPERIMENT")
     off = sub.add_parser("offline", help="Table I and Figs. 4-6 (paper Sec. V-B)", description=DESCRIPTION)
@@ -33,7 +51,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     off.add_argument("--out", required=True, help="output folder")
     off.add_argument("--workers", type=int, default=1, help="worker processes (default: 1)")
     off.add_argument("--object-sets", default="boxes,cylinders", help="comma-separated object sets (default: boxes,cylinders)")
-    off.add_argument("--policies", default="random,head-on,smart,accuracy-map,oracle", help="comma-separated policy specs")
+    off.add_argument("--policies", default="random,head-on,smart,accuracy-map,oracle",
+                     help="comma-separated policy specs; NAME=SPEC names one (e.g. tp-map=smart:map=tp)")
     off.add_argument("--num-views", type=int, default=32, help="candidate views K (default: 32)")
     off.add_argument("--image-size", type=_image_size, default=(320, 240), help="depth image WxH (default: 320x240)")
     off.add_argument("--num-samples", type=int, default=200, help="detector samples per view (default: 200)")
@@ -51,7 +70,7 @@ def run(args: argparse.Namespace) -> int:
     from vpenv.experiments.offline import run_offline, table1_markdown
 
     sets = [s.strip() for s in args.object_sets.split(",") if s.strip()]
-    policies = [p.strip() for p in args.policies.split(",") if p.strip()]
+    policies = split_policies(args.policies)
     env_kwargs = {
         "num_views": args.num_views,
         "image_size": tuple(args.image_size),

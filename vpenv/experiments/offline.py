@@ -304,6 +304,24 @@ def write_report(summary: Mapping[str, Any], path: Path) -> Path:
     return path
 
 
+def name_policies(policies: Sequence[str]) -> dict[str, str]:
+    """``{name: spec}``: ``smart:FILE`` is named ``smart``; ``NAME=SPEC`` names a spec."""
+    named: dict[str, str] = {}
+    for spec in policies:
+        spec = str(spec).strip()
+        head, eq, rest = spec.partition("=")
+        if eq and ":" not in head:  # "tp-map=smart:map=tp": an explicit name for a spec
+            name, spec = head, rest
+        else:
+            name = spec.partition(":")[0]  # "smart:maps.npz" is reported as "smart"
+        if name in named:
+            raise ValueError(f"policy {name!r} given twice ({named[name]!r} and {spec!r})")
+        named[name] = spec
+    if not named:
+        raise ValueError("no policies given")
+    return named
+
+
 def run_offline(
     out_dir: str | os.PathLike,
     episodes: int = 200,
@@ -343,17 +361,7 @@ def run_offline(
     from vpenv.maps.maps import ViewpointMaps
     from vpenv.maps.plot import plot_maps
 
-    named: dict[str, str] = {}
-    for spec in policies:
-        spec = str(spec).strip()
-        head, eq, rest = spec.partition("=")
-        if eq and ":" not in head:  # "tp-map=smart:map=tp": an explicit name for a spec
-            name, spec = head, rest
-        else:
-            name = spec.partition(":")[0]  # "smart:maps.npz" is reported as "smart"
-        if name in named:
-            raise ValueError(f"policy {name!r} given twice ({named[name]!r} and {spec!r})")
-        named[name] = spec
+    named = name_policies(policies)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     start = time.perf_counter()
