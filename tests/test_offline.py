@@ -146,3 +146,13 @@ def test_cli_policy_splitting():
     assert split_policies("random,smart:a.npz,b.npz,tp-map=smart:map=tp,oracle") == [
         "random", "smart:a.npz,b.npz", "tp-map=smart:map=tp", "oracle"]
     assert split_policies("smart:a.npz,map=tp") == ["smart:a.npz,map=tp"]
+
+
+def test_cached_run_with_own_classifier_ignores_shipped_weights(tmp_path):
+    key = offline._run_key({"object_set": "boxes", "classifier": "w.pt"}, "random", 4, 0)
+    offline._save_run(tmp_path, "boxes", "random", {"key": key})
+    changed = {**key, "assets": {**key["assets"], "classifier_15ch.pt": "another-digest"}}
+    assert offline._load_run(tmp_path, "boxes", "random", changed) is not None
+    plain = offline._run_key({"object_set": "boxes"}, "random", 4, 0)
+    offline._save_run(tmp_path, "boxes", "head-on", {"key": plain})
+    assert offline._load_run(tmp_path, "boxes", "head-on", {**plain, "assets": {"classifier_15ch.pt": "x"}}) is None

@@ -444,7 +444,11 @@ def _run_key(env_kwargs: Mapping[str, Any], spec: str, episodes: int, seed: int)
     assets = {p.name: _file_digest(p) for p in sorted(ASSETS.glob("classifier*"))}
     if name in ("smart", "accuracy-map"):
         sampler = env_kwargs.get("sampler", "curvature")
-        files = [Path(a) for a in arg.split(",") if a] if arg else [default_map_path(c, sampler) for c in ("box", "cylinder")]
+        files = [Path(a) for a in arg.split(",") if a and "=" not in a]
+        if not files:  # the shipped maps this object set's categories read (cylinders fall back to box)
+            parts = {p.partition("?")[0].strip() for p in str(env_kwargs.get("object_set", "")).split(",")}
+            categories = {"box"} | ({"cylinder"} if parts - {"boxes"} else set())
+            files = [default_map_path(c, sampler) for c in sorted(categories)]
         assets.update({str(f): _file_digest(f) for f in files})
     return json.loads(json.dumps({"env": dict(env_kwargs), "spec": spec, "episodes": int(episodes), "seed": int(seed), "assets": assets}))
 
@@ -463,7 +467,16 @@ def _load_run(cache: Path, object_set: str, name: str, key: Mapping[str, Any]) -
         run = json.loads(path.read_text())
     except json.JSONDecodeError:
         return None
-    return run if run.get("key") == key else None
+    return run if _relevant(run.get("key")) == _relevant(key) else None
+
+
+def _relevant(key: Any) -> Any:
+    """A run key without the shipped classifier's digest when the env names its own weights
+    file (then the shipped file does not affect the run)."""
+    if not isinstance(key, Mapping) or not key.get("env", {}).get("classifier"):
+        return key
+    assets = {k: v for k, v in key.get("assets", {}).items() if not k.startswith("classifier")}
+    return {**key, "assets": assets}
 
 
 def _save_run(cache: Path, object_set: str, name: str, run: Mapping[str, Any]) -> None:
