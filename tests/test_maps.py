@@ -211,3 +211,27 @@ def test_cli_fit_and_plot(tmp_path, capsys):
     assert (tmp_path / "fig.png").stat().st_size > 10_000
     assert "best TP-FP view" in capsys.readouterr().out
     assert main(["maps"]) == 2
+
+
+def test_neighbourhood_maps_are_kernel_regressions_of_counts():
+    """Counts near ground-truth targets: high from one side, zero from the other; the map
+    reads the expected count, wherever the exposure density is."""
+    rng = np.random.default_rng(10)
+    exp_d = _unit(rng, 20000)
+    keep = (exp_d[:, 0] > 0) | (rng.random(len(exp_d)) < 0.2)  # uneven exposure
+    exp_d = exp_d[keep]
+    front = exp_d[:, 0] > 0.5
+    positives = np.where(front, 4, 0) + rng.integers(0, 2, len(exp_d))
+    true_pos = np.where(front, 3, 0)
+    e_theta, e_phi = direction_to_angles(exp_d)
+    z = np.zeros(0)
+    rec = MapRecords(z, z, z, z.astype(bool), z, z, e_theta, e_phi, np.zeros(len(exp_d)), ["o"], [10], [8],
+                     exp_positives=positives, exp_true_positives=true_pos)
+    vm = ViewpointMaps.from_records(rec, MapParams(normalisation="neighbourhood", bandwidth=0.2))
+    at_front, at_back = angles_to_direction(np.pi, 0.0), angles_to_direction(0.0, 0.0)
+    q = {k: vm.query_directions(np.stack([at_front, at_back]), k) for k in ("all", "tp", "fp", "tp_minus_fp")}
+    assert q["all"][0] == pytest.approx(4.5, rel=0.05) and q["all"][1] == pytest.approx(0.5, rel=0.1)
+    assert q["tp"][0] == pytest.approx(3.0, rel=0.05) and q["tp"][1] == pytest.approx(0.0, abs=0.05)
+    np.testing.assert_allclose(vm.maps["tp_minus_fp"], vm.maps["tp"] - vm.maps["fp"], atol=1e-5)
+    with pytest.raises(ValueError, match="no neighbourhood counts"):
+        ViewpointMaps.from_records(_records(rng, n=100), MapParams(normalisation="neighbourhood"))

@@ -43,8 +43,10 @@ def test_real_detections_make_maps_and_build_resumes(tmp_path, monkeypatch):
     assert records.det_label.any() and (~records.det_label).any()
     assert np.all(np.abs(records.det_theta) <= np.pi + 1e-6) and np.all(np.abs(records.det_phi) <= np.pi / 2 + 1e-6)
     assert np.all(records.det_view < config.views)
-    # one exposure record per ground-truth grasp and view
+    # one exposure record per ground-truth grasp and view, with the counts near that grasp
     np.testing.assert_array_equal(np.bincount(records.exp_object), records.object_gt_grasps * config.views)
+    assert np.all(records.exp_true_positives <= records.exp_positives)
+    assert records.exp_positives.sum() > 0, "no positive was detected near any ground-truth grasp"
     # positives (score > 0) exist, and the maps built from them obey the definitions
     vm = ViewpointMaps.from_records(records, MapParams(normalisation="raw"))
     assert vm.info["detections"] == int((records.det_score > 0).sum()) > 0

@@ -22,7 +22,9 @@ DESCRIPTION = (
 def _add_map_params(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--bandwidth", type=float, default=math.sqrt(0.2), help="Gaussian sigma on angular distance, rad (default: sqrt(0.2), the paper's variance 0.2)")
     parser.add_argument("--resolution", type=float, default=0.05, help="grid spacing, rad (default: 0.05)")
-    parser.add_argument("--normalisation", choices=["exposure", "raw"], default="exposure", help="exposure-normalised densities (default) or the paper's raw densities")
+    parser.add_argument("--normalisation", choices=["exposure", "raw", "neighbourhood"], default="exposure",
+                        help="exposure-normalised densities (default), the paper's raw densities, or expected counts in "
+                             "the neighbourhood of a true target (kernel regression over ground-truth grasps)")
     parser.add_argument("--exposure-floor", type=float, default=0.1, help="exposure floor as a fraction of uniform (default: 0.1)")
 
 
@@ -43,6 +45,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     b.add_argument("--out", required=True, help="maps file to write (.npz); a card goes beside it (.md)")
     b.add_argument("--records", default=None, help="records file (default: OUT with suffix .records.npz)")
     b.add_argument("--parts", default=None, help="folder of per-object partial results (default: OUT.parts)")
+    b.add_argument("--neighbourhood-only", action="store_true",
+                   help="score only candidates near the ground-truth grasps (fast; enough for --normalisation neighbourhood)")
     b.add_argument("--no-progress", action="store_true", help="no progress bar")
     _add_map_params(b)
     f = sub.add_parser("fit", help="build maps from a records file (other bandwidth / normalisation)")
@@ -96,6 +100,7 @@ def _build(args: argparse.Namespace) -> int:
         object_set=args.object_set, sampler=args.sampler, views=args.views, seed=args.seed,
         max_objects=args.max_objects, width=width, height=height, num_samples=args.num_samples,
         noise=args.noise, exposure_grasps=args.exposure_grasps, classifier=args.classifier,
+        neighbourhood_only=args.neighbourhood_only,
     )
     params = _params(args)
     out = Path(args.out)
@@ -109,6 +114,7 @@ def _build(args: argparse.Namespace) -> int:
         f"--num-samples {args.num_samples} --noise {args.noise} --exposure-grasps {args.exposure_grasps} "
         f"--normalisation {args.normalisation} --out {shlex.quote(str(out))}"
         + (f" --classifier {shlex.quote(args.classifier)}" if args.classifier else "")
+        + (" --neighbourhood-only" if args.neighbourhood_only else "")
         + (f" --records {shlex.quote(args.records)}" if args.records else "")
         + (f" --parts {shlex.quote(args.parts)}" if args.parts else "")
     )

@@ -27,7 +27,7 @@ from typing import Any
 
 import numpy as np
 
-from vpenv.geometry import viewpoint_angles
+from vpenv.geometry import neighbourhood_mask, viewpoint_angles
 from vpenv.maps.data import MapRecords
 
 #: BigBIRD-like view grid: elevations (deg) and number of turntable azimuths.
@@ -57,6 +57,10 @@ class BuildConfig:
         channels: classifier channel variant (``None`` = the shipped default).
         classifier: a classifier weights file instead of the shipped one (``None``).
         set_seed: seed of the object set.
+        neighbourhood_only: score (image, classify, label) only the candidates in the
+            neighbourhood of one of the ground-truth grasps: enough for the neighbourhood maps
+            and several times faster, but the detection records then cover only those.
+        neighbourhood_distance, neighbourhood_angle_deg: the neighbourhood (as the env's).
     """
 
     object_set: str = "boxes"
@@ -77,6 +81,9 @@ class BuildConfig:
     channels: int | None = None
     classifier: str | None = None
     set_seed: int = 0
+    neighbourhood_only: bool = False
+    neighbourhood_distance: float = 0.02
+    neighbourhood_angle_deg: float = 20.0
 
     def __post_init__(self) -> None:
         if self.sampler not in ("curvature", "normal"):
@@ -177,7 +184,7 @@ class ObjectCollector:
         rng = np.random.default_rng([cfg.seed, int(object_index)])
         start = time.perf_counter()
         det: dict[str, list] = {k: [] for k in ("theta", "phi", "score", "label", "view")}
-        exp: dict[str, list] = {"theta": [], "phi": []}
+        exp: dict[str, list] = {"theta": [], "phi": [], "pos": [], "tp": []}
         with Scene() as scene:
             placed = scene.add_object(model, rng)
             mesh = placed.mesh_world
@@ -191,9 +198,20 @@ class ObjectCollector:
             margin = cfg.object_margin
             hand_depth = self.hand.hand_depth
 
+            max_angle = float(np.deg2rad(cfg.neighbourhood_angle_deg))
+
+            def near(target, grasps):
+                return neighbourhood_mask(target, grasps.poses, hand_depth, cfg.neighbourhood_distance, max_angle)
+
             def on_object(grasps):
                 c = grasps.positions + grasps.approaches * (hand_depth / 2.0)
-                return np.all((c >= lo - margin) & (c <= hi + margin), axis=1)
+                keep = np.all((c >= lo - margin) & (c <= hi + margin), axis=1)
+                if cfg.neighbourhood_only:
+                    close = np.zeros(len(grasps), bool)
+                    for target in gt_grasps.poses:
+                        close |= near(target, grasps)
+                    keep &= close
+                return keep
 
             for v, (gi, dist) in enumerate(zip(view_index, distances)):
                 position = centre + dist * self.grid[gi]
@@ -214,6 +232,15 @@ class ObjectCollector:
                     theta, phi = viewpoint_angles(gt_grasps.poses, position, hand_depth)
                     exp["theta"].append(theta)
                     exp["phi"].append(phi)
+                    positive = detection.positives
+                    true_pos = positive & (grasps.labels if grasps.labels is not None else False)
+                    counts = np.zeros((2, len(gt_grasps)), np.int32)
+                    if positive.any():
+                        for j, target in enumerate(gt_grasps.poses):
+                            close = near(target, grasps)
+                            counts[:, j] = (close & positive).sum(), (close & true_pos).sum()
+                    exp["pos"].append(counts[0])
+                    exp["tp"].append(counts[1])
                 if progress is not None:
                     progress()
         cat = lambda xs, dtype=np.float64: np.concatenate(xs).astype(dtype) if xs else np.zeros(0, dtype)  # noqa: E731
@@ -232,6 +259,8 @@ class ObjectCollector:
             object_views=[cfg.views],
             object_gt_grasps=[len(gt_grasps)],
             meta={"category": model.category, "seconds": time.perf_counter() - start},
+            exp_positives=cat(exp["pos"], np.int32),
+            exp_true_positives=cat(exp["tp"], np.int32),
         )
 
 

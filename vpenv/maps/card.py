@@ -35,6 +35,9 @@ def card_text(vm: ViewpointMaps, records_summary: dict[str, Any] | None = None, 
         f"- normalisation: `{p.normalisation}`"
         + (" (each object's densities divided by its exposure density, floor "
            f"{p.exposure_floor:g} x uniform, then averaged over objects)" if p.normalisation == "exposure"
+           else " (expected positives / TPs / FPs in the 2 cm / 20 deg neighbourhood of a true target grasp seen "
+                "from there: kernel regression over (view, ground-truth grasp) pairs, then averaged over objects)"
+           if p.normalisation == "neighbourhood"
            else " (the paper's raw densities per view, averaged over objects)"),
         f"- grid: {p.resolution:g} rad; smoothing: Gaussian on angular distance, sigma {p.bandwidth:.4f} rad "
         f"(variance {p.bandwidth ** 2:.3f}); accuracy map 0 below {p.accuracy_support:g} of the peak detection density",

@@ -39,6 +39,9 @@ class MapRecords:
         exp_theta, exp_phi: ``(M,)`` viewpoint angles of ground-truth grasps, one per
             (grasp, view) pair.
         exp_object: ``(M,)`` index into ``object_names``.
+        exp_positives, exp_true_positives: ``(M,)`` positives (score > 0) and true positives
+            the view detected in that ground-truth grasp's neighbourhood (2 cm / 20 deg), the
+            env's quantity (default zeros: not recorded).
         object_names: ``(O,)`` names of the objects.
         object_views: ``(O,)`` number of views rendered per object.
         object_gt_grasps: ``(O,)`` number of ground-truth grasps used for exposure per object.
@@ -58,6 +61,8 @@ class MapRecords:
     object_views: NDArray[np.int32]
     object_gt_grasps: NDArray[np.int32]
     meta: dict[str, Any] = field(default_factory=dict)
+    exp_positives: NDArray[np.int32] | None = None
+    exp_true_positives: NDArray[np.int32] | None = None
 
     def __post_init__(self) -> None:
         f32 = lambda a: np.asarray(a, dtype=np.float32).reshape(-1)  # noqa: E731
@@ -66,6 +71,9 @@ class MapRecords:
         self.det_label = np.asarray(self.det_label, dtype=bool).reshape(-1)
         self.det_object, self.det_view = i32(self.det_object), i32(self.det_view)
         self.exp_theta, self.exp_phi, self.exp_object = f32(self.exp_theta), f32(self.exp_phi), i32(self.exp_object)
+        zeros = np.zeros(len(self.exp_theta), np.int32)
+        self.exp_positives = zeros.copy() if self.exp_positives is None else i32(self.exp_positives)
+        self.exp_true_positives = zeros.copy() if self.exp_true_positives is None else i32(self.exp_true_positives)
         self.object_names = np.asarray(self.object_names, dtype=np.str_).reshape(-1)
         self.object_views, self.object_gt_grasps = i32(self.object_views), i32(self.object_gt_grasps)
         n = len(self.det_theta)
@@ -73,7 +81,7 @@ class MapRecords:
             if len(getattr(self, name)) != n:
                 raise ValueError(f"MapRecords.{name} has {len(getattr(self, name))} entries, expected {n}")
         m = len(self.exp_theta)
-        for name in ("exp_phi", "exp_object"):
+        for name in ("exp_phi", "exp_object", "exp_positives", "exp_true_positives"):
             if len(getattr(self, name)) != m:
                 raise ValueError(f"MapRecords.{name} has {len(getattr(self, name))} entries, expected {m}")
         num_objects = len(self.object_names)
@@ -107,6 +115,8 @@ class MapRecords:
             "positives": int(positives.sum()),
             "true_positives": int((positives & self.det_label).sum()),
             "exposure_records": int(len(self.exp_theta)),
+            "neighbourhood_positives": int(self.exp_positives.sum()),
+            "neighbourhood_true_positives": int(self.exp_true_positives.sum()),
         }
 
     @classmethod
@@ -135,6 +145,8 @@ class MapRecords:
             object_views=cat("object_views"),
             object_gt_grasps=cat("object_gt_grasps"),
             meta=dict(meta if meta is not None else parts[0].meta),
+            exp_positives=cat("exp_positives"),
+            exp_true_positives=cat("exp_true_positives"),
         )
 
     def save(self, path: str | os.PathLike) -> Path:
@@ -142,7 +154,7 @@ class MapRecords:
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
         tmp = path.with_name(path.name + ".tmp.npz")
-        arrays = {name: getattr(self, name) for name in _ARRAY_FIELDS}
+        arrays = {name: getattr(self, name) for name in _ARRAY_FIELDS + _OPTIONAL_FIELDS}
         np.savez_compressed(tmp, format=np.array(_FORMAT), meta=np.array(json.dumps(self.meta)), **arrays)
         os.replace(tmp, path)
         return path
@@ -160,6 +172,8 @@ class MapRecords:
             if missing:
                 raise ValueError(f"{path} lacks the arrays {missing}")
             arrays = {name: data[name] for name in _ARRAY_FIELDS}
+            for name in _OPTIONAL_FIELDS:  # absent in files written before they existed
+                arrays[name] = data[name] if name in data else None
             meta = json.loads(str(data["meta"]))
         return cls(**arrays, meta=meta)
 
@@ -178,3 +192,4 @@ _ARRAY_FIELDS = (
     "object_views",
     "object_gt_grasps",
 )
+_OPTIONAL_FIELDS = ("exp_positives", "exp_true_positives")

@@ -23,6 +23,16 @@ density of relative directions of a fixed set of ground-truth grasps over all vi
 replaced by ``D * u / max(E, floor * u)`` with ``u = 1 / (4 pi)`` the uniform density, so a map
 value reads "detections per view, had every relative direction been sampled equally often";
 under uniform exposure the two forms agree. ``normalisation="raw"`` keeps the paper's form.
+
+Neighbourhood maps (``normalisation="neighbourhood"``): the env (and the paper's offline
+protocol) counts only detections in the target grasp's neighbourhood (2 cm / 20 deg). For
+every view and every one of the object's fixed ground-truth grasps, the build records how many
+positives and true positives fell in that grasp's neighbourhood; the maps are then the
+kernel-regression (Nadaraya-Watson) estimates ``sum K * count / sum K`` over those
+(view, grasp) pairs: the expected number of positives / TPs / FPs near a true target seen from
+``(theta, phi)``. With a detector of low precision over the whole object, whole-object FP
+densities swamp the TP - FP measure although FPs near true grasps are rare; these maps ask the
+env's question directly.
 """
 
 from __future__ import annotations
@@ -49,7 +59,7 @@ MAP_TITLES: dict[str, str] = {
     "accuracy": "accuracy",
     "tp_minus_fp": "TP - FP",
 }
-NORMALISATIONS: tuple[str, ...] = ("exposure", "raw")
+NORMALISATIONS: tuple[str, ...] = ("exposure", "raw", "neighbourhood")
 _FORMAT = "vpenv-viewpoint-maps-1"
 _UNIFORM = 1.0 / (4.0 * np.pi)
 
@@ -61,7 +71,8 @@ class MapParams:
     Attributes:
         resolution: grid spacing in rad (paper: 0.05).
         bandwidth: Gaussian sigma on angular distance, rad (paper: variance 0.2).
-        normalisation: ``"exposure"`` (default) or ``"raw"`` (the paper's form).
+        normalisation: ``"exposure"`` (default), ``"raw"`` (the paper's form) or
+            ``"neighbourhood"`` (counts near ground-truth targets; see the module docstring).
         exposure_floor: lower bound of the exposure density, as a fraction of the uniform
             density, to keep the normalised map finite where directions were rarely sampled.
         score_threshold: a detection is a positive when its score exceeds this.
@@ -220,7 +231,13 @@ class ViewpointMaps:
         views = records.object_views.astype(np.float64)
         used = np.flatnonzero(views > 0)
 
+        neighbourhood = params.normalisation == "neighbourhood"
         positive = records.det_score > params.score_threshold
+        if neighbourhood:  # the maps come from the exposure records' neighbourhood counts alone
+            if not records.exp_positives.any():
+                raise ValueError("these records hold no neighbourhood counts (built before they were recorded, "
+                                 "or nothing was detected near the ground-truth grasps); use 'exposure' or 'raw'")
+            positive = np.zeros_like(positive)
         obj = records.det_object[positive]
         label = records.det_label[positive]
         # channels: per object (all, tp, fp, exposure) -> column 4 * o + c
@@ -235,7 +252,14 @@ class ViewpointMaps:
         exp_count = np.bincount(exp_obj, minlength=num_objects).astype(np.float64)
         w_exp = np.zeros((len(exp_obj), columns))
         if len(exp_obj):
-            w_exp[np.arange(len(exp_obj)), 4 * exp_obj + 3] = 1.0 / exp_count[exp_obj]
+            rows_e = np.arange(len(exp_obj))
+            w_exp[rows_e, 4 * exp_obj + 3] = 1.0 / exp_count[exp_obj]
+            if neighbourhood:
+                pos_n = records.exp_positives.astype(np.float64)
+                tp_n = records.exp_true_positives.astype(np.float64)
+                w_exp[rows_e, 4 * exp_obj] = pos_n / exp_count[exp_obj]
+                w_exp[rows_e, 4 * exp_obj + 1] = tp_n / exp_count[exp_obj]
+                w_exp[rows_e, 4 * exp_obj + 2] = (pos_n - tp_n) / exp_count[exp_obj]
         r_theta = np.concatenate([records.det_theta[positive], records.exp_theta]).astype(np.float64)
         r_phi = np.concatenate([records.det_phi[positive], records.exp_phi]).astype(np.float64)
         weights = np.concatenate([w_det, w_exp])
@@ -253,6 +277,8 @@ class ViewpointMaps:
         exposure = dens[..., 3]
         if params.normalisation == "exposure":
             det = det * (_UNIFORM / np.maximum(exposure, params.exposure_floor * _UNIFORM))[..., None]
+        elif neighbourhood:  # kernel regression: expected counts near a target seen from there
+            det = det / np.maximum(exposure, params.exposure_floor * _UNIFORM)[..., None]
         mean = det.mean(axis=1)  # average over objects
         shape = (len(phi), len(theta))
         all_d, tp_d, fp_d = (mean[:, c].reshape(shape) for c in range(3))
@@ -263,8 +289,8 @@ class ViewpointMaps:
         info.update(
             objects=int(len(used)),
             views=int(views.sum()),
-            detections=int(positive.sum()),
-            true_positives=int(label.sum()),
+            detections=int(records.exp_positives.sum() if neighbourhood else positive.sum()),
+            true_positives=int(records.exp_true_positives.sum() if neighbourhood else label.sum()),
             candidates=int(records.num_detections),
             exposure_records=int(len(records.exp_theta)),
         )
