@@ -36,6 +36,7 @@ from numpy.typing import NDArray
 
 from vpenv import geometry
 from vpenv.envs import views as views_mod
+from vpenv.envs.memory import release_free_memory
 from vpenv.envs.perception import roi_cloud
 from vpenv.envs.observation import CATEGORIES, build_observation, depth_to_uint8, make_observation_space
 from vpenv.envs.rendering import BLUE, GREEN, GREY, RED, YELLOW, ObserverCamera, draw_points, draw_segments, frustum_segments, hand_segments
@@ -150,6 +151,8 @@ class ViewpointGraspEnv(gym.Env):
         object_seed: seed of the procedural object sets.
         render_size: ``(width, height)`` of the ``rgb_array`` picture.
         device: torch device of the classifier.
+        gt_cache_size: object models whose mesh ground truth (dense surface sample and its
+            k-d tree, 1-4 MB each) is kept across episodes (LRU); building one takes milliseconds.
     """
 
     metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 2}
@@ -181,6 +184,7 @@ class ViewpointGraspEnv(gym.Env):
         object_seed: int = 0,
         render_size: tuple[int, int] = (320, 240),
         device: str = "cpu",
+        gt_cache_size: int = 8,
     ) -> None:
         super().__init__()
         self._kwargs = dict(
@@ -191,7 +195,7 @@ class ViewpointGraspEnv(gym.Env):
             render_mode=render_mode, classifier=classifier, min_elevation=min_elevation,
             min_camera_height=min_camera_height, neighbourhood_distance=neighbourhood_distance,
             neighbourhood_angle_deg=neighbourhood_angle_deg, target_samples=target_samples,
-            object_seed=object_seed, render_size=tuple(render_size), device=device,
+            object_seed=object_seed, render_size=tuple(render_size), device=device, gt_cache_size=gt_cache_size,
         )
         self._scene = None
         self._closed = False
@@ -206,7 +210,8 @@ class ViewpointGraspEnv(gym.Env):
             raise ValueError(f"noise must be one of {NOISE_MODES}, got {noise!r}")
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be None or one of {self.metadata['render_modes']}, got {render_mode!r}")
-        for name, value in (("n_top", n_top), ("max_views", max_views), ("num_samples", num_samples), ("target_samples", target_samples)):
+        for name, value in (("n_top", n_top), ("max_views", max_views), ("num_samples", num_samples),
+                            ("target_samples", target_samples), ("gt_cache_size", gt_cache_size)):
             if isinstance(value, bool) or int(value) != value or value < 1:
                 raise ValueError(f"{name} must be a positive integer, got {value!r}")
         if not roi_radius > 0:
@@ -257,8 +262,9 @@ class ViewpointGraspEnv(gym.Env):
         self._table_visible = True
         self._show_table(False)
         self._gt_cache: OrderedDict[str, Any] = OrderedDict()
-        self._gt_cache_size = 32  # about 1 MB per household-sized object at 2 mm spacing
+        self._gt_cache_size = int(gt_cache_size)
         self._figure = None
+        self._resets = 0
         self._clear_episode()
 
     # ------------------------------------------------------------------ construction helpers
@@ -356,6 +362,9 @@ class ViewpointGraspEnv(gym.Env):
         super().reset(seed=seed)
         scene = self.scene
         self._clear_episode()
+        self._resets += 1
+        if self._resets % 8 == 0:  # keeps the resident set flat over long runs (see envs.memory)
+            release_free_memory()
         rng = self.np_random
         for _attempt in range(50):
             model_index = int(rng.integers(len(self.models)))
