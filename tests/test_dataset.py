@@ -126,6 +126,9 @@ def test_merge_requires_same_objects_and_concatenates(tiny_dataset):
     merged = merge_datasets([data, data])
     assert len(merged["labels"]) == 2 * len(data["labels"])
     assert list(merged["object_names"]) == list(data["object_names"])
+    summary = json.loads(str(merged["config"]))["summary"]
+    single = json.loads(str(data["config"]))["summary"]
+    assert summary["train"]["views_with_examples"] == 2 * single["train"]["views_with_examples"]
     assert json.loads(str(merged["config"]))["summary"]["train"]["positives"] == 2 * int(data["labels"][data["split"] == 0].sum())
     other = dict(data, object_names=data["object_names"][::-1])
     with pytest.raises(ValueError, match="same objects"):

@@ -253,12 +253,14 @@ def render_card(card: dict) -> str:
         "",
         "## How they were made",
         "",
-        f"- Data: `{card.get('dataset', {}).get('command', 'vpenv detector generate ...')}`",
+        *[f"- Data: `{part.get('command')}` ({part.get('seconds', 0):.0f} s)" for part in card.get("dataset", {}).get("parts", [])],
+        f"- Data{' merged' if card.get('dataset', {}).get('parts') else ''}: `{card.get('dataset', {}).get('command', 'vpenv detector generate ...')}`",
         "- Training (seed {}): ".format(card.get("seed"))
         + "; ".join(sorted({f"`{v.get('command', card.get('command'))}`" for v in card["variants"].values()})),
         f"- Objects: `{gen.get('objects')}` (train split for training, test split held out), "
         f"at most {gen.get('max_per_set')} per set; {gen.get('views_per_object')} views per training object, "
-        f"{gen.get('test_views_per_object') or gen.get('views_per_object')} per test object, "
+        f"{gen.get('test_views_per_object') or gen.get('views_per_object')} per test object"
+        f"{' in each of ' + str(len(card['dataset']['parts'])) + ' parts (view seeds)' if card.get('dataset', {}).get('parts') else ''}, "
         f"{gen.get('width')}x{gen.get('height')} depth, noise `{gen.get('noise')}`, "
         f"{gen.get('num_samples')} samples in a {gen.get('roi_radius')} m ball per view, "
         f"labels from the mesh ground truth.",

@@ -344,7 +344,10 @@ def merge_datasets(parts: list[dict[str, NDArray]]) -> dict[str, NDArray]:
             raise ValueError("datasets to merge must cover the same objects (same objects, max_per_set, seed)")
         if other["images"].shape[1:] != first["images"].shape[1:]:
             raise ValueError("datasets to merge must have the same image shape")
-    merged = {k: np.concatenate([p[k] for p in parts]) for k in ("images", "labels", "object_index", "view_index", "split", "widths")}
+    merged = {k: np.concatenate([p[k] for p in parts]) for k in ("images", "labels", "object_index", "split", "widths")}
+    # View numbers are per part; offset them so (object, view) stays unique after merging.
+    offsets = np.cumsum([0] + [int(p["view_index"].max()) + 1 if len(p["view_index"]) else 0 for p in parts[:-1]])
+    merged["view_index"] = np.concatenate([p["view_index"] + off for p, off in zip(parts, offsets)]).astype(np.int32)
     for key in ("object_names", "object_categories", "object_splits"):
         merged[key] = first[key]
     infos = [dataset_info(p) for p in parts]
