@@ -143,6 +143,10 @@ def _fit(args: argparse.Namespace) -> int:
 
     records = MapRecords.load(args.records)
     vm = ViewpointMaps.from_records(records, _params(args))
+    vm.info["fit_command"] = (
+        f"vpenv maps fit {shlex.quote(args.records)} --normalisation {args.normalisation} --bandwidth {args.bandwidth:.6g} "
+        f"--resolution {args.resolution:g} --exposure-floor {args.exposure_floor:g} --out {shlex.quote(args.out)}"
+    )
     _print_maps(vm, vm.save(args.out))
     print(f"card: {write_card(vm, card_path(args.out), records.summary())}")
     return 0

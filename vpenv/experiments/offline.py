@@ -68,7 +68,11 @@ def _ratio(a: float, b: float) -> float:
     return float(a / b) if b else math.inf if a else math.nan
 
 
-def assess(results: Mapping[str, Mapping], maps_info: Mapping[str, Mapping] | None = None) -> list[dict[str, Any]]:
+def assess(
+    results: Mapping[str, Mapping],
+    maps_info: Mapping[str, Mapping] | None = None,
+    nb_info: Mapping[str, Mapping] | None = None,
+) -> list[dict[str, Any]]:
     """Verdicts on the paper's findings (DESIGN.md section 9) from the per-set results.
 
     Each verdict: ``finding``, ``reproduces`` (bool or ``None`` when not measurable), ``evidence``.
@@ -135,10 +139,12 @@ def assess(results: Mapping[str, Mapping], maps_info: Mapping[str, Mapping] | No
             "reproduces": bool(HEAD_ON_CLOSE <= r <= 1.0 / HEAD_ON_CLOSE),
             "evidence": f"head-on/smart TPs = {r:.2f} (threshold {HEAD_ON_CLOSE:.2f}..{1 / HEAD_ON_CLOSE:.2f}); rewards {cyl_head['mean_reward']:.3f} vs {cyl_smart['mean_reward']:.3f}",
         })
-    if maps_info and "boxes/curvature" in maps_info and "boxes/normal" in maps_info:
-        a, b = maps_info["boxes/curvature"], maps_info["boxes/normal"]
+    for label, info in (("", maps_info), (" (neighbourhood maps)", nb_info)):
+        if not info or "boxes/curvature" not in info or "boxes/normal" not in info:
+            continue
+        a, b = info["boxes/curvature"], info["boxes/normal"]
         verdicts.append({
-            "finding": "the map's shape depends on the detector variant (curvature vs normal hand axis)",
+            "finding": f"the map's shape depends on the detector variant (curvature vs normal hand axis){label}",
             "reproduces": bool(a["best_view_distance"] > MAP_SHAPE_CHANGE or a["correlation_with_normal"] < 0.8),
             "evidence": f"best TP-FP views {tuple(round(x, 2) for x in a['best_view'][:2])} vs {tuple(round(x, 2) for x in b['best_view'][:2])} "
             f"({a['best_view_distance']:.2f} rad apart); correlation of the TP-FP maps {a['correlation_with_normal']:.2f}",
@@ -282,12 +288,16 @@ def write_report(summary: Mapping[str, Any], path: Path) -> Path:
     for s, res in results.items():
         for p, curve in res["pooled_topn"].items():
             lines.append(f"| {s} | {p} | " + " | ".join(_fmt(curve[n - 1]) if n <= len(curve) else "-" for n in ns) + " |")
-    maps_info = summary.get("maps", {})
-    if maps_info:
-        lines += ["", "## Viewpoint maps used (Fig. 4)", "",
+    all_maps = {**{f"{k} (whole object)": m for k, m in summary.get("maps", {}).items()},
+                **{f"{k} (neighbourhood; smart's)": m for k, m in summary.get("neighbourhood_maps", {}).items()}}
+    if all_maps:
+        lines += ["", "## Viewpoint maps (Fig. 4)", "",
+                  "Whole-object maps: the paper's densities of all detections on the object (exposure-normalised). "
+                  "Neighbourhood maps: expected positives / TPs / FPs in the neighbourhood of a true target grasp seen "
+                  "from (theta, phi); the shipped smart policy reads these.", "",
                   "| map | objects | views | detections | normalisation | best TP-FP view (theta, phi, value) | best accuracy view |",
                   "|---|---|---|---|---|---|---|"]
-        for key, m in maps_info.items():
+        for key, m in all_maps.items():
             bv, ba = m["best_view"], m["best_accuracy_view"]
             lines.append(f"| {key} | {m['objects']} | {m['views']} | {m['detections']} | {m['normalisation']} | "
                          f"({bv[0]:.2f}, {bv[1]:.2f}, {bv[2]:.3g}) | ({ba[0]:.2f}, {ba[1]:.2f}, {ba[2]:.2f}) |")
@@ -396,11 +406,11 @@ def run_offline(
         }
     wall = time.perf_counter() - start
 
+    rows = (("boxes/curvature", "box", "curvature"), ("cylinders/curvature", "cylinder", "curvature"), ("boxes/normal", "box", "normal"))
+    nb_maps: dict[str, Any] = {}
     if maps_files is None:
-        candidates = {"boxes/curvature": default_map_path("box", "curvature"),
-                      "cylinders/curvature": default_map_path("cylinder", "curvature"),
-                      "boxes/normal": default_map_path("box", "normal")}
-        maps = {k: ViewpointMaps.load(p) for k, p in candidates.items() if p.is_file()}
+        maps = {k: ViewpointMaps.load(p) for k, c, smp in rows if (p := default_map_path(c, smp, "object")).is_file()}
+        nb_maps = {k: ViewpointMaps.load(p) for k, c, smp in rows if (p := default_map_path(c, smp)).is_file()}
     else:
         loaded = [ViewpointMaps.load(p) for p in maps_files]
         maps = {_map_key(vm): vm for vm in loaded}
@@ -408,9 +418,13 @@ def run_offline(
     if maps:
         plot_maps(list(maps.values()), out / "fig4_maps.png", labels=list(maps))
         files.append("fig4_maps.png")
+    if nb_maps:
+        plot_maps(list(nb_maps.values()), out / "fig4_neighbourhood_maps.png", labels=[f"{k} (nbhd)" for k in nb_maps])
+        files.append("fig4_neighbourhood_maps.png")
     figs = plot_figures(results, out, {"boxes": 5, "cylinders": 6})
     files += [p.name for p in figs.values()]
     maps_info = compare_maps(maps) if maps else {}
+    nb_info = compare_maps(nb_maps) if nb_maps else {}
     summary = {
         "command": command,
         "episodes": int(episodes),
@@ -419,8 +433,9 @@ def run_offline(
         "wall_s": wall,
         "paper_table1": {s: {p: list(v) for p, v in t.items()} for s, t in PAPER_TABLE1.items()},
         "maps": maps_info,
+        "neighbourhood_maps": nb_info,
         "results": results,
-        "verdicts": assess(results, maps_info),
+        "verdicts": assess(results, maps_info, nb_info),
         "files": files + ["results.json", "report.md"],
     }
     with open(out / "results.json", "w") as fh:

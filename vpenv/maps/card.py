@@ -18,6 +18,7 @@ def card_text(vm: ViewpointMaps, records_summary: dict[str, Any] | None = None, 
         f"# {title or 'Viewpoint maps: ' + vm.label()}",
         "",
         f"- command: `{info.get('command', '(not recorded)')}`",
+        *([f"- maps fitted from its records with: `{info['fit_command']}`"] if info.get("fit_command") else []),
         f"- seed: {config.get('seed', '?')}; object set `{config.get('object_set', '?')}` (training split), "
         f"sampler (hand axis) `{info.get('sampler', '?')}`",
         f"- objects: {info.get('objects')} ({', '.join(info.get('object_names', [])) or 'names in the records file'})",

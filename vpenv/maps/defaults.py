@@ -13,13 +13,21 @@ _SET_NAMES = {"box": "boxes", "cylinder": "cylinders"}
 SAMPLERS = ("curvature", "normal")
 
 
-def default_map_path(category: str, sampler: str = "curvature") -> Path:
-    """Path of the shipped map for ``category`` (``box``/``cylinder``) and ``sampler``."""
+def default_map_path(category: str, sampler: str = "curvature", kind: str = "neighbourhood") -> Path:
+    """Path of a shipped map for ``category`` (``box``/``cylinder``) and ``sampler``.
+
+    ``kind="neighbourhood"`` (what the smart policy uses): expected counts near a true target;
+    ``kind="object"``: the paper's whole-object detection densities (exposure-normalised), for
+    Fig. 4.
+    """
+    if kind not in ("neighbourhood", "object"):
+        raise ValueError(f"kind must be 'neighbourhood' or 'object', got {kind!r}")
     if category not in _SET_NAMES:
         raise ValueError(f"shipped maps exist for the categories {tuple(_SET_NAMES)}, not {category!r}")
     if sampler not in SAMPLERS:
         raise ValueError(f"sampler must be one of {SAMPLERS}, got {sampler!r}")
-    return ASSETS / f"maps_{_SET_NAMES[category]}_{sampler}.npz"
+    suffix = "" if kind == "neighbourhood" else "_object"
+    return ASSETS / f"maps_{_SET_NAMES[category]}_{sampler}{suffix}.npz"
 
 
 def load_default_maps(sampler: str = "curvature") -> dict[str, ViewpointMaps]:
@@ -35,7 +43,8 @@ def load_default_maps(sampler: str = "curvature") -> dict[str, ViewpointMaps]:
     if not box_path.is_file():
         raise FileNotFoundError(
             f"no shipped box map for the {sampler!r} sampler at {box_path}; build one with "
-            f"`vpenv maps build --object-set boxes --sampler {sampler} --out {box_path}`"
+            f"`vpenv maps build --object-set boxes --sampler {sampler} --neighbourhood-only "
+            f"--normalisation neighbourhood --out {box_path}`"
         )
     maps = {"box": ViewpointMaps.load(box_path)}
     cyl_path = default_map_path("cylinder", sampler)
