@@ -136,3 +136,21 @@ def test_smart_spec_can_choose_another_map(tmp_path):
         make_policy(f"smart:{path},bandwidth=2", env)
     with pytest.raises(ValueError, match="fixed map"):
         make_policy(f"accuracy-map:{path},map=tp", env)
+
+
+def test_shipped_maps_and_default_smart_policy():
+    from vpenv.maps.defaults import default_map_path, load_default_maps
+
+    assert default_map_path("box", "curvature").name == "maps_boxes_curvature.npz"
+    assert default_map_path("cylinder", "normal", "object").name == "maps_cylinders_normal_object.npz"
+    with pytest.raises(ValueError, match="kind"):
+        default_map_path("box", "curvature", "paper")
+    with pytest.raises(ValueError, match="categories"):
+        default_map_path("other")
+    maps = load_default_maps("curvature")
+    assert set(maps) == {"box", "cylinder", "other"} and maps["other"] is maps["box"]
+    assert maps["box"].params.normalisation == "neighbourhood" and maps["box"].info["category"] == "box"
+    assert maps["box"].best_view()[2] > 0  # TP - FP is positive somewhere near true targets
+    policy = SmartPolicy(spaces.Discrete(32))  # the shipped maps
+    obs, _ = _obs(np.random.default_rng(5), k=32)
+    assert 0 <= policy.act(obs) < 32
