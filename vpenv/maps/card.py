@@ -27,9 +27,16 @@ def card_text(vm: ViewpointMaps, records_summary: dict[str, Any] | None = None, 
         f"{config.get('azimuths', '?')} azimuths; camera {config.get('distance', '?')} m from the object's centre, "
         f"{config.get('width', '?')}x{config.get('height', '?')} px, noise `{config.get('noise', '?')}`, "
         f"{config.get('num_samples', '?')} sampler samples per view)",
-        f"- detections (positives, score > {p.score_threshold:g}): {info.get('detections')}, of which true: "
-        f"{info.get('true_positives')}; candidates scored: {info.get('candidates')}; exposure records: "
-        f"{info.get('exposure_records')} ({config.get('exposure_grasps', '?')} ground-truth grasps per object x views)",
+        (f"- neighbourhood counts: {info.get('detections')} positives (score > 0) in the neighbourhoods of the "
+         f"ground-truth grasps, summed over (view, grasp) pairs, of which true: {info.get('true_positives')}; "
+         f"candidates scored: {info.get('candidates')}"
+         + (" (only those near a ground-truth grasp: --neighbourhood-only)" if config.get("neighbourhood_only") else "")
+         if p.normalisation == "neighbourhood" else
+         f"- detections (positives, score > {p.score_threshold:g}): {info.get('detections')}, of which true: "
+         f"{info.get('true_positives')}; candidates scored: {info.get('candidates')}")
+        + f"; exposure records: {info.get('exposure_records')} (up to {config.get('exposure_grasps', '?')} "
+        "ground-truth grasps per object x views)",
+        f"- classifier: {_classifier_text(config.get('classifier'))}",
         f"- collection time: {info.get('collect_minutes', '?')} min wall on {info.get('workers', '?')} worker process(es) "
         f"(2 shared CPU cores, niced; {info.get('worker_minutes', '?')} worker-minutes summed over objects, "
         "resumed parts included)",
@@ -51,6 +58,17 @@ def card_text(vm: ViewpointMaps, records_summary: dict[str, Any] | None = None, 
         lines.append(f"| {name} | ({t:.2f}, {ph:.2f}) | {v:.4g} |")
     lines += ["", "Load with `vpenv.maps.ViewpointMaps.load(path)`; plot with `vpenv maps plot FILE --out fig.png`.", ""]
     return "\n".join(lines)
+
+
+def _classifier_text(path: str | None) -> str:
+    """The weights a build used, with a digest when the file is at hand."""
+    import hashlib
+
+    if not path:
+        return "the shipped default (`vpenv/assets/classifier_*.pt` at build time)"
+    file = Path(path)
+    digest = hashlib.sha256(file.read_bytes()).hexdigest()[:16] if file.is_file() else "file not found"
+    return f"`{path}` (sha256 {digest}...)"
 
 
 def write_card(vm: ViewpointMaps, path: str | os.PathLike, records_summary: dict[str, Any] | None = None) -> Path:
