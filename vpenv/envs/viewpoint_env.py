@@ -38,7 +38,7 @@ from vpenv import geometry
 from vpenv.envs import views as views_mod
 from vpenv.envs.memory import release_free_memory
 from vpenv.envs.perception import roi_cloud
-from vpenv.envs.observation import CATEGORIES, build_observation, depth_to_uint8, make_observation_space
+from vpenv.envs.observation import build_observation, depth_to_uint8, make_observation_space
 from vpenv.envs.rendering import BLUE, GREEN, GREY, RED, YELLOW, ObserverCamera, draw_points, draw_segments, frustum_segments, hand_segments
 from vpenv.grasp.grasps import GraspSet
 from vpenv.grasp.hand import HandGeometry
