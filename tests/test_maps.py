@@ -235,3 +235,19 @@ def test_neighbourhood_maps_are_kernel_regressions_of_counts():
     np.testing.assert_allclose(vm.maps["tp_minus_fp"], vm.maps["tp"] - vm.maps["fp"], atol=1e-5)
     with pytest.raises(ValueError, match="no neighbourhood counts"):
         ViewpointMaps.from_records(_records(rng, n=100), MapParams(normalisation="neighbourhood"))
+
+
+def test_card_names_the_classifier_file_and_its_digest(tmp_path):
+    import hashlib
+
+    from vpenv.grasp.classifier import default_channels, default_weights_path
+    from vpenv.maps.card import _classifier_text
+
+    shipped = default_weights_path(default_channels())
+    text = _classifier_text(None)  # a build without --classifier: the shipped default, resolved
+    assert f"vpenv/assets/{shipped.name}" in text
+    assert hashlib.sha256(shipped.read_bytes()).hexdigest()[:16] in text
+    weights = tmp_path / "w.pt"
+    weights.write_bytes(b"abc")
+    assert hashlib.sha256(b"abc").hexdigest()[:16] in _classifier_text(str(weights))
+    assert "file not found" in _classifier_text(str(tmp_path / "missing.pt"))

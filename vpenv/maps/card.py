@@ -36,7 +36,7 @@ def card_text(vm: ViewpointMaps, records_summary: dict[str, Any] | None = None, 
          f"{info.get('true_positives')}; candidates scored: {info.get('candidates')}")
         + f"; exposure records: {info.get('exposure_records')} (up to {config.get('exposure_grasps', '?')} "
         "ground-truth grasps per object x views)",
-        f"- classifier: {_classifier_text(config.get('classifier'))}",
+        f"- classifier: {_classifier_text(config.get('classifier'), config.get('channels'))}",
         f"- collection time: {info.get('collect_minutes', '?')} min wall on {info.get('workers', '?')} worker process(es) "
         f"(2 shared CPU cores, niced; {info.get('worker_minutes', '?')} worker-minutes summed over objects, "
         "resumed parts included)",
@@ -60,12 +60,17 @@ def card_text(vm: ViewpointMaps, records_summary: dict[str, Any] | None = None, 
     return "\n".join(lines)
 
 
-def _classifier_text(path: str | None) -> str:
-    """The weights a build used, with a digest when the file is at hand."""
+def _classifier_text(path: str | None, channels: int | None = None) -> str:
+    """The weights a build used, with a digest when the file is at hand (the shipped default is
+    resolved to its file when the card is written)."""
     import hashlib
 
     if not path:
-        return "the shipped default (`vpenv/assets/classifier_*.pt` at build time)"
+        from vpenv.grasp.classifier import default_channels, default_weights_path
+
+        file = default_weights_path(default_channels() if channels is None else int(channels))
+        digest = hashlib.sha256(file.read_bytes()).hexdigest()[:16] if file.is_file() else "file not found"
+        return f"the shipped default, `vpenv/assets/{file.name}` (sha256 {digest}..., resolved when this card was written)"
     file = Path(path)
     digest = hashlib.sha256(file.read_bytes()).hexdigest()[:16] if file.is_file() else "file not found"
     return f"`{path}` (sha256 {digest}...)"
