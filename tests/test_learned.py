@@ -121,3 +121,25 @@ def test_without_stable_baselines3_the_package_works_and_learned_says_what_to_in
     result = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120)
     assert result.returncode == 0, result.stderr
     assert INSTALL_HINT in result.stdout and 'pip install "vpenv[train]"' in result.stdout
+
+
+def test_shipped_policy_loads_and_fits_the_default_env():
+    from gymnasium import spaces
+    from importlib import resources
+    from pathlib import Path
+
+    from vpenv.envs.observation import make_observation_space
+    from vpenv.envs.replay import ReplayData
+
+    assets = Path(str(resources.files("vpenv") / "assets"))
+    policy = LearnedPolicy(assets / "policy_boxes_cylinders.zip")
+    policy.check_spaces(make_observation_space(32), spaces.Discrete(32))  # the env's default spaces
+    replay = ReplayData.load(assets / "replay_boxes_cylinders.npz")
+    assert replay.card["split"] == "train" and replay.card["env_kwargs"]["object_set"] == "boxes,cylinders"
+    rewards = []
+    for episode in range(replay.num_episodes):
+        obs = {key: value[episode] for key, value in replay.observations.items()}
+        rewards.append(replay.outcomes["reward"][episode, policy.act(obs)])
+    # on its own (training) replay the policy is far above a random view
+    assert np.mean(rewards) > replay.summary()["mean_reward_random_view"] + 0.1
+    assert "fraction of oracle" in (assets / "policy_boxes_cylinders.md").read_text()
