@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 import sys
 
+from vpenv.commands._args import image_size, split_policies
+
 NAME = "evaluate"
 HELP = "compare viewpoint policies on seeded ViewpointGrasp-v0 episodes (Table I, top-n curves)"
 DESCRIPTION = (
@@ -13,32 +15,6 @@ DESCRIPTION = (
     "95% CI, top-n accuracy) and write OUT/results.json, OUT/score_histograms.png and "
     "OUT/topn_accuracy.png."
 )
-
-
-def _image_size(text: str) -> tuple[int, int]:
-    try:
-        w, h = (int(v) for v in text.lower().split("x"))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"image size must look like 320x240, got {text!r}") from None
-    if w <= 0 or h <= 0:
-        raise argparse.ArgumentTypeError(f"image size must be positive, got {text!r}")
-    return w, h
-
-
-def split_policies(text: str) -> list[str]:
-    """Split ``--policies`` on commas, keeping commas inside a policy's argument
-    (``random,smart:a.npz,b.npz`` -> ``["random", "smart:a.npz,b.npz"]``)."""
-    from policies import POLICY_REGISTRY
-
-    specs: list[str] = []
-    for token in (t.strip() for t in text.split(",")):
-        if not token:
-            continue
-        if specs and ":" in specs[-1] and token.partition(":")[0] not in POLICY_REGISTRY:
-            specs[-1] += "," + token
-        else:
-            specs.append(token)
-    return specs
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -50,7 +26,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", required=True, help="output folder for results.json and the plots")
     parser.add_argument("--workers", type=int, default=1, help="worker processes (default: 1)")
     parser.add_argument("--num-views", type=int, default=32, help="candidate views K (default: 32)")
-    parser.add_argument("--image-size", type=_image_size, default=(320, 240), help="depth camera resolution WxH (default: 320x240)")
+    parser.add_argument("--image-size", type=image_size, default=(320, 240), help="depth camera resolution WxH (default: 320x240)")
     parser.add_argument("--num-samples", type=int, default=200, help="detector samples per view (default: 200)")
     parser.add_argument("--n-top", type=int, default=10, help="n of the reward's top-n accuracy (default: 10)")
     parser.add_argument("--noise", default="none", choices=["none", "gaussian"], help="depth noise (default: none)")

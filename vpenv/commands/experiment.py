@@ -6,6 +6,8 @@ import argparse
 import shlex
 import sys
 
+from vpenv.commands._args import image_size, split_policies
+
 NAME = "experiment"
 HELP = "the paper's experiments: `offline` runs Table I and Figs. 4-6 on the test split"
 DESCRIPTION = (
@@ -13,34 +15,6 @@ DESCRIPTION = (
     "split of boxes and of cylinders; write Table I beside the paper's, Figs. 4 (maps), 5 and 6 (score "
     "histograms, top-n accuracy), results.json and report.md into OUT."
 )
-
-
-def _image_size(text: str) -> tuple[int, int]:
-    try:
-        w, h = (int(v) for v in text.lower().split("x"))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"image size must look like 320x240, got {text!r}") from None
-    if w <= 0 or h <= 0:
-        raise argparse.ArgumentTypeError(f"image size must be positive, got {text!r}")
-    return w, h
-
-
-def split_policies(text: str) -> list[str]:
-    """Split ``--policies`` on commas, keeping commas inside a policy's argument
-    (``random,smart:a.npz,b.npz,tp-map=smart:map=tp`` -> three specs)."""
-    from policies import POLICY_REGISTRY
-
-    specs: list[str] = []
-    for token in (t.strip() for t in text.split(",")):
-        if not token:
-            continue
-        head, eq, rest = token.partition("=")
-        named = bool(eq) and ":" not in head and rest.partition(":")[0] in POLICY_REGISTRY
-        if specs and ":" in specs[-1] and not named and token.partition(":")[0] not in POLICY_REGISTRY:
-            specs[-1] += "," + token
-        else:
-            specs.append(token)
-    return specs
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -54,7 +28,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     off.add_argument("--policies", default="random,head-on,smart,accuracy-map,oracle",
                      help="comma-separated policy specs; NAME=SPEC names one (e.g. tp-map=smart:map=tp)")
     off.add_argument("--num-views", type=int, default=32, help="candidate views K (default: 32)")
-    off.add_argument("--image-size", type=_image_size, default=(320, 240), help="depth image WxH (default: 320x240)")
+    off.add_argument("--image-size", type=image_size, default=(320, 240), help="depth image WxH (default: 320x240)")
     off.add_argument("--num-samples", type=int, default=200, help="detector samples per view (default: 200)")
     off.add_argument("--noise", default="none", choices=["none", "gaussian"], help="depth noise (default: none)")
     off.add_argument("--sampler", default="curvature", choices=["curvature", "normal"], help="detector variant (default: curvature)")
