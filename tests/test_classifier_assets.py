@@ -43,3 +43,11 @@ def test_wrong_channel_request_for_a_shipped_file_fails_clearly(tmp_path):
 
     with pytest.raises(ValueError, match="channel mismatch"):
         GraspClassifier.load(default_weights_path(3), channels=15)
+
+
+def test_every_shipped_weights_file_has_its_own_card():
+    for weights in sorted(ASSETS.glob("classifier_*ch.pt")):
+        card = weights.with_suffix(".md")
+        assert card.is_file(), f"{weights.name} has no card"
+        text = card.read_text()
+        assert weights.name in text and "vpenv detector train" in text and "accuracy" in text

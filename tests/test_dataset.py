@@ -86,6 +86,8 @@ def test_generate_train_eval_end_to_end(tiny_dataset, tmp_path):
     card = json.loads((out / "classifier.json").read_text())
     assert card["variants"]["3"]["train_examples"] > 0
     assert "| 3 |" in (out / "classifier.md").read_text()
+    variant_card = (out / "classifier_3ch.md").read_text()
+    assert "classifier_3ch.pt" in variant_card and "--channels 3" in variant_card and "accuracy" in variant_card
     report = tmp_path / "eval.json"
     assert main(["detector", "eval", "--data", str(path), "--weights", str(out), "--channels", "3", "--json", str(report)]) == 0
     metrics = json.loads(report.read_text())["variants"]["3"]

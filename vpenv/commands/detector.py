@@ -217,7 +217,9 @@ def _train(args: argparse.Namespace) -> int:
     card.setdefault("default_channels", max(int(c) for c in card["variants"]))
     card_path.write_text(json.dumps(clean_json(card), indent=2) + "\n")
     (out / "classifier.md").write_text(render_card(card))
-    print(f"wrote {card_path} and {out / 'classifier.md'}")
+    for key in card["variants"]:
+        (out / f"classifier_{key}ch.md").write_text(render_variant_card(card, key))
+    print(f"wrote {card_path}, {out / 'classifier.md'} and one card per weights file")
     return 0
 
 
@@ -236,6 +238,32 @@ def _fmt(value, digits: int = 4) -> str:
     if value is None or (isinstance(value, float) and math.isnan(value)):
         return "n/a"
     return f"{value:.{digits}f}" if isinstance(value, float) else str(value)
+
+
+def render_variant_card(card: dict, channels: str) -> str:
+    """The short Markdown card that sits next to one weights file (``classifier_{C}ch.md``)."""
+    variant = card["variants"][str(channels)]
+    test = variant.get("test") or {}
+    summary = card.get("dataset", {}).get("summary", {})
+    lines = [
+        f"# `{variant.get('weights_file')}`: LeNet grasp classifier, {channels}-channel grasp images",
+        "",
+        f"- command: `{variant.get('command', card.get('command'))}`",
+        f"- seed: {variant.get('config', {}).get('seed', card.get('seed'))}; data: `{card.get('dataset', {}).get('file')}` "
+        f"made by `{card.get('dataset', {}).get('command', 'vpenv detector generate ...')}`",
+        f"- training examples: {variant.get('train_examples')} ({variant.get('train_objects')} objects), validation objects: "
+        f"{variant.get('val_objects')}, best epoch {variant.get('best_epoch')}, {variant.get('train_seconds', 0):.0f} s",
+        f"- held-out test ({summary.get('test', {}).get('objects_with_examples')} objects never seen in training, "
+        f"{variant.get('test_examples')} balanced examples): accuracy {test.get('accuracy', float('nan')):.4f}, "
+        f"precision {test.get('precision', float('nan')):.4f}, recall {test.get('recall', float('nan')):.4f}, "
+        f"ROC AUC {test.get('roc_auc', float('nan')):.4f}",
+        f"- default variant: {'yes' if str(card.get('default_channels')) == str(channels) else 'no'} "
+        f"(default: {card.get('default_channels')} channels)",
+        "",
+        "All variants side by side, the data and the notes: `classifier.md` / `classifier.json`.",
+        "",
+    ]
+    return "\n".join(lines)
 
 
 def render_card(card: dict) -> str:
