@@ -41,6 +41,8 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+from vpenv.commands._args import parse_key_values
+
 #: rl-zoo keys handled here (not passed to the algorithm's constructor).
 ZOO_KEYS = ("policy", "n_timesteps", "n_envs", "env_kwargs", "policy_kwargs")
 #: rl-zoo keys this script does not support (a clear error instead of silent misuse).
@@ -562,19 +564,6 @@ def policy_card(train_card: dict[str, Any], replay_card: dict[str, Any] | None =
 # Command line
 
 
-def _parse_kwargs(items: Sequence[str] | None) -> dict[str, Any]:
-    """``key:value`` pairs (values parsed as YAML scalars)."""
-    import yaml  # noqa: PLC0415
-
-    result: dict[str, Any] = {}
-    for item in items or []:
-        key, sep, value = item.partition(":")
-        if not sep or not key:
-            raise ValueError(f"expected key:value, got {item!r}")
-        result[key] = yaml.safe_load(value)
-    return result
-
-
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Options of ``vpenv train-policy`` / ``python train/train_sb3.py``."""
     parser.add_argument("--config", default="ppo_boxes_cylinders", help="zoo-style YAML (path, or the name of a config in train/configs)")
@@ -630,7 +619,7 @@ def settings_from_args(args: argparse.Namespace, argv: Sequence[str] | None = No
     """Merge the config and the command-line overrides."""
     config = load_config(args.config)
     env_id = args.env_id
-    env_kwargs = _parse_kwargs(args.env_kwargs)
+    env_kwargs = parse_key_values(args.env_kwargs)
     if args.replay:
         env_id = env_id or REPLAY_ENV_ID
         if env_id != REPLAY_ENV_ID:
@@ -639,7 +628,7 @@ def settings_from_args(args: argparse.Namespace, argv: Sequence[str] | None = No
     eval_kwargs = None
     if args.eval_env_kwargs is not None:
         extras = dict(config.get("vpenv") or {})
-        eval_kwargs = {**(extras.get("eval_env_kwargs") or {}), **_parse_kwargs(args.eval_env_kwargs)}
+        eval_kwargs = {**(extras.get("eval_env_kwargs") or {}), **parse_key_values(args.eval_env_kwargs)}
     command = command_from_args(args, prog) if argv is None else " ".join([prog, *(shlex.quote(a) for a in argv)])
     return settings_from_config(
         config,

@@ -36,3 +36,20 @@ def split_policies(text: str) -> list[str]:
         else:
             specs.append(token)
     return specs
+
+
+def parse_key_values(items: "list[str] | tuple[str, ...] | None") -> dict:
+    """``["key:value", ...]`` -> dict, each value parsed as a YAML scalar (needs PyYAML).
+
+    Raises:
+        ValueError: on an item without ``:`` or with an empty key.
+    """
+    import yaml  # noqa: PLC0415 - only the SB3 commands need it
+
+    result: dict = {}
+    for item in items or []:
+        key, sep, value = item.partition(":")
+        if not sep or not key:
+            raise ValueError(f"expected key:value, got {item!r}")
+        result[key] = yaml.safe_load(value)
+    return result

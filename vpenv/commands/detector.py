@@ -10,6 +10,8 @@ import sys
 import time
 from pathlib import Path
 
+from vpenv.commands._args import image_size
+
 NAME = "detector"
 HELP = "grasp classifier: generate labelled grasp images, train LeNet per channel variant, evaluate on held-out objects"
 DESCRIPTION = (
@@ -114,9 +116,9 @@ def _generate(args: argparse.Namespace) -> int:
     from vpenv.grasp.dataset import GenerationConfig, dataset_info, generate_dataset, save_dataset
 
     try:
-        width, height = (int(v) for v in args.image_size.lower().split("x"))
-    except ValueError:
-        print(f"error: --image-size must be WxH, got {args.image_size!r}", file=sys.stderr)
+        width, height = image_size(args.image_size)
+    except argparse.ArgumentTypeError as exc:
+        print(f"error: --image-size: {exc}", file=sys.stderr)
         return 2
     config = GenerationConfig(
         objects=args.objects,

@@ -9,6 +9,8 @@ import sys
 import time
 from pathlib import Path
 
+from vpenv.commands._args import image_size
+
 NAME = "maps"
 HELP = "viewpoint maps: build from simulated views (build), re-smooth records (fit), draw Fig. 4 (plot)"
 DESCRIPTION = (
@@ -92,9 +94,9 @@ def _build(args: argparse.Namespace) -> int:
     from vpenv.maps.maps import ViewpointMaps
 
     try:
-        width, height = (int(v) for v in args.image_size.lower().split("x"))
-    except ValueError:
-        print(f"error: --image-size must look like 320x240, got {args.image_size!r}", file=sys.stderr)
+        width, height = image_size(args.image_size)
+    except argparse.ArgumentTypeError as exc:
+        print(f"error: --image-size: {exc}", file=sys.stderr)
         return 2
     config = BuildConfig(
         object_set=args.object_set, sampler=args.sampler, views=args.views, seed=args.seed,

@@ -8,6 +8,8 @@ import shlex
 import sys
 from pathlib import Path
 
+from vpenv.commands._args import parse_key_values
+
 NAME = "replay"
 HELP = "build a replay (.npz) of training-split episodes with every view's outcome; inspect one"
 DESCRIPTION = (
@@ -15,18 +17,6 @@ DESCRIPTION = (
     "observation and the outcome of all K views (env.unwrapped.evaluate_view), for "
     "ViewpointGraspReplay-v0. info: print a replay's card and summary (optionally its steps/s)."
 )
-
-
-def _kwargs(items: list[str] | None) -> dict:
-    import yaml  # noqa: PLC0415
-
-    result = {}
-    for item in items or []:
-        key, sep, value = item.partition(":")
-        if not sep or not key:
-            raise SystemExit(f"--env-kwargs expects key:value, got {item!r}")
-        result[key] = yaml.safe_load(value)
-    return result
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -70,7 +60,10 @@ def _build(args: argparse.Namespace) -> int:
         if LIVE_ENV_ID not in config:
             raise SystemExit(f"config {args.config} has no {LIVE_ENV_ID} section")
         env_kwargs.update(config[LIVE_ENV_ID].get("env_kwargs") or {})
-    env_kwargs.update(_kwargs(args.env_kwargs))
+    try:
+        env_kwargs.update(parse_key_values(args.env_kwargs))
+    except ValueError as exc:
+        raise SystemExit(f"--env-kwargs: {exc}") from None
     env_kwargs["split"] = env_kwargs.get("split", "train")
     data = collect_replay(
         env_kwargs,
