@@ -121,7 +121,7 @@ def test_parallel_generation_matches_serial_including_lazy_meshes():
     np.testing.assert_array_equal(serial["images"], parallel["images"])
 
 
-def test_merge_requires_same_objects_and_concatenates(tiny_dataset):
+def test_merge_concatenates_views_of_the_same_objects(tiny_dataset):
     from vpenv.grasp.dataset import merge_datasets
 
     data, _ = tiny_dataset
@@ -132,9 +132,53 @@ def test_merge_requires_same_objects_and_concatenates(tiny_dataset):
     single = json.loads(str(data["config"]))["summary"]
     assert summary["train"]["views_with_examples"] == 2 * single["train"]["views_with_examples"]
     assert json.loads(str(merged["config"]))["summary"]["train"]["positives"] == 2 * int(data["labels"][data["split"] == 0].sum())
-    other = dict(data, object_names=data["object_names"][::-1])
-    with pytest.raises(ValueError, match="same objects"):
+
+
+def test_merge_takes_the_union_of_objects_and_remaps_indices(tiny_dataset):
+    from vpenv.grasp.dataset import merge_datasets
+
+    data, _ = tiny_dataset
+    # The same dataset with its object list reversed: every example must keep its object's name.
+    flipped = dict(data)
+    for key in ("object_names", "object_categories", "object_splits"):
+        flipped[key] = data[key][::-1]
+    flipped["object_index"] = (len(data["object_names"]) - 1 - data["object_index"]).astype(np.int32)
+    extra = dict(data)  # plus a part that only has one new object
+    keep = data["object_index"] == data["object_index"][0]
+    for key in ("images", "labels", "split", "widths", "view_index"):
+        extra[key] = data[key][keep]
+    extra["object_index"] = np.zeros(int(keep.sum()), np.int32)
+    extra["object_names"] = np.asarray(["new_object"])
+    extra["object_categories"] = data["object_categories"][data["object_index"][:1]]
+    extra["object_splits"] = data["object_splits"][data["object_index"][:1]]
+    merged = merge_datasets([data, flipped, extra])
+    assert list(merged["object_names"]) == list(data["object_names"]) + ["new_object"]
+    n = len(data["labels"])
+    names = merged["object_names"][merged["object_index"]]
+    np.testing.assert_array_equal(names[:n], data["object_names"][data["object_index"]])
+    np.testing.assert_array_equal(names[n : 2 * n], data["object_names"][data["object_index"]])
+    assert set(names[2 * n :]) == {"new_object"}
+    # (object, view) pairs stay unique across parts.
+    pairs = {(int(o), int(v)) for o, v in zip(merged["object_index"], merged["view_index"])}
+    single = {(int(o), int(v)) for o, v in zip(data["object_index"], data["view_index"])}
+    assert len(pairs) == 2 * len(single) + len({int(v) for v in extra["view_index"]})
+
+
+def test_merge_rejects_inconsistent_objects(tiny_dataset):
+    from vpenv.grasp.dataset import merge_datasets
+
+    data, _ = tiny_dataset
+    other = dict(data, object_splits=np.where(data["object_splits"] == "train", "test", "train"))
+    with pytest.raises(ValueError, match="in one dataset and"):
         merge_datasets([data, other])
+    reseeded = dict(data)
+    info = json.loads(str(data["config"]))
+    info["generation"]["seed"] = 5
+    reseeded["config"] = np.asarray(json.dumps(info))
+    with pytest.raises(ValueError, match="object-set seed"):
+        merge_datasets([data, reseeded])
+    with pytest.raises(ValueError, match="nothing to merge"):
+        merge_datasets([])
 
 
 def test_view_seed_changes_views_not_objects():

@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 
 from vpenv.grasp.grasps import GraspSet
-from vpenv.grasp.images import CHANNEL_INDEX, ImageParams, grasp_images, select_channels
+from vpenv.grasp.images import CHANNEL_INDEX, ImageParams, grasp_images, mirror_grasp_images, select_channels
 from vpenv.pointcloud import PointCloud
 
 # A grasp at the origin with the identity frame: approach +x, closing +y, hand axis +z.
@@ -115,3 +115,53 @@ def test_depth_channel_is_one_minus_unit_depth():
     img = grasp_images(cloud, IDENTITY, ImageParams(channels=12))[0]
     near, far = img[3, 59 - 15, 30], img[3, 59 - 45, 30]
     assert near == 255 and far == round(255 * 0.25 / 0.75)
+
+
+def _mirror_in_hand_plane(cloud: PointCloud, grasp_pose: np.ndarray) -> PointCloud:
+    """Reflect points, normals and camera in the grasp's x-z plane (through its origin)."""
+    origin, y = grasp_pose[:3, 3], grasp_pose[:3, 1]
+    reflect = np.eye(3) - 2.0 * np.outer(y, y)
+    return PointCloud(
+        (cloud.points - origin) @ reflect + origin,
+        cloud.normals @ reflect,
+        (cloud.camera_position - origin) @ reflect + origin,
+    )
+
+
+def test_mirrored_scene_gives_the_mirrored_3_channel_image():
+    # An asymmetric cloud (a tilted plane plus a blob off to one side) seen by a hand in a
+    # rotated frame: mirroring the scene in the hand's x-z plane must equal the column flip.
+    rng = np.random.default_rng(5)
+    plane = _plane_cloud(x=0.035)
+    tilt = np.array([[np.cos(0.4), -np.sin(0.4), 0], [np.sin(0.4), np.cos(0.4), 0], [0, 0, 1]])
+    blob = rng.normal([0.02, 0.025, 0.005], 0.004, (150, 3))
+    blob_normals = rng.normal(size=(150, 3))
+    blob_normals /= np.linalg.norm(blob_normals, axis=1, keepdims=True)
+    # Jittered so that no point sits exactly on a pixel edge, where round-off decides the bin.
+    points = np.vstack([plane.points @ tilt.T + rng.uniform(-3e-4, 3e-4, plane.points.shape), blob])
+    normals = np.vstack([plane.normals @ tilt.T, blob_normals])
+    frame = np.linalg.qr(rng.normal(size=(3, 3)))[0]
+    frame[:, 2] = np.cross(frame[:, 0], frame[:, 1])
+    pose = np.eye(4)
+    pose[:3, :3] = frame
+    pose[:3, 3] = [0.1, -0.2, 0.3]
+    world = PointCloud(points @ frame.T + pose[:3, 3], normals @ frame.T, frame @ np.array([-0.4, 0.05, 0.02]) + pose[:3, 3])
+    grasp = GraspSet(pose[None], np.zeros(1))
+    images = grasp_images(world, grasp, ImageParams(channels=15))
+    mirrored = grasp_images(_mirror_in_hand_plane(world, pose), grasp, ImageParams(channels=15))
+    assert images[0, :3].any() and not np.array_equal(images[0, :3], images[0, :3, :, ::-1])
+    np.testing.assert_array_equal(mirror_grasp_images(select_channels(images, 3), 3), select_channels(mirrored, 3))
+    # The normals and the depths of projections 1 and 2 mirror exactly too.
+    for c in range(15):
+        expected = images[0, c, :, ::-1] if c < 10 else images[0, c]
+        if c not in (4, 9, 13, 14):
+            np.testing.assert_array_equal(mirrored[0, c], expected, err_msg=f"channel {c}")
+
+
+def test_mirror_refuses_variants_it_cannot_mirror_exactly():
+    with pytest.raises(ValueError, match="cannot be mirrored"):
+        mirror_grasp_images(np.zeros((1, 12, 60, 60), np.uint8), 12)
+    with pytest.raises(ValueError, match="cannot be mirrored"):
+        mirror_grasp_images(np.zeros((1, 15, 60, 60), np.uint8), 15)
+    with pytest.raises(ValueError, match="expected 3-channel"):
+        mirror_grasp_images(np.zeros((1, 15, 60, 60), np.uint8), 3)

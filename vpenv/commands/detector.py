@@ -67,6 +67,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     t.add_argument("--max-train", type=int, default=None, help="use at most this many training examples")
     t.add_argument("--threads", type=int, default=1, help="torch threads (default: 1)")
     t.add_argument("--no-bf16", action="store_true", help="train in float32 instead of bfloat16 autocast")
+    t.add_argument("--no-mirror", action="store_true", help="no mirror augmentation (applied to the 3-channel variant by default)")
     t.add_argument("--weights-dtype", default="int8", choices=["int8", "float16", "float32"], help="storage of the weights (default: int8)")
     t.add_argument("--default-channels", type=int, default=None, choices=[15, 12, 3], help="variant the default detector loads (card field)")
     t.add_argument("--seed", type=int, default=0)
@@ -184,6 +185,7 @@ def _train(args: argparse.Namespace) -> int:
         threads=args.threads,
         max_train=args.max_train,
         bf16=not args.no_bf16,
+        mirror=not args.no_mirror,
     )
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)

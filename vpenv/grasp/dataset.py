@@ -332,24 +332,55 @@ def dataset_info(data: dict[str, NDArray]) -> dict[str, Any]:
 
 
 def merge_datasets(parts: list[dict[str, NDArray]]) -> dict[str, NDArray]:
-    """Concatenate datasets generated for the same objects (same ``objects``, ``max_per_set``
-    and ``seed``; different ``view_seed``), e.g. to add views to an existing file."""
+    """Concatenate datasets: more views of the same objects (another ``view_seed``) or other
+    objects (another ``max_per_set`` or object list).
+
+    Objects are matched by name and split; the merged object list is the union, in order of
+    first appearance, and every ``object_index`` is remapped to it. All parts must come from
+    the same object-set seed (``seed``), since the procedural sets reuse names across seeds.
+
+    Raises:
+        ValueError: on no parts, different image shapes or object-set seeds, or one object
+            name with two splits or categories.
+    """
     if not parts:
         raise ValueError("nothing to merge")
     first = parts[0]
-    for other in parts[1:]:
-        if list(other["object_names"]) != list(first["object_names"]) or list(other["object_splits"]) != list(
-            first["object_splits"]
-        ):
-            raise ValueError("datasets to merge must cover the same objects (same objects, max_per_set, seed)")
-        if other["images"].shape[1:] != first["images"].shape[1:]:
+    seeds = {(dataset_info(p).get("generation") or {}).get("seed") for p in parts}
+    if len(seeds) > 1:
+        raise ValueError(f"datasets to merge must share the object-set seed (got seeds {sorted(map(str, seeds))})")
+    names: list[str] = []
+    categories: list[str] = []
+    splits: list[str] = []
+    position: dict[str, int] = {}
+    remaps = []
+    for part in parts:
+        if part["images"].shape[1:] != first["images"].shape[1:]:
             raise ValueError("datasets to merge must have the same image shape")
-    merged = {k: np.concatenate([p[k] for p in parts]) for k in ("images", "labels", "object_index", "split", "widths")}
+        remap = np.empty(len(part["object_names"]), dtype=np.int32)
+        for i, (name, category, split) in enumerate(
+            zip(part["object_names"].tolist(), part["object_categories"].tolist(), part["object_splits"].tolist())
+        ):
+            if name not in position:
+                position[name] = len(names)
+                names.append(name)
+                categories.append(category)
+                splits.append(split)
+            j = position[name]
+            if (categories[j], splits[j]) != (category, split):
+                raise ValueError(
+                    f"object {name!r} is {categories[j]}/{splits[j]} in one dataset and {category}/{split} in another"
+                )
+            remap[i] = j
+        remaps.append(remap)
+    merged = {k: np.concatenate([p[k] for p in parts]) for k in ("images", "labels", "split", "widths")}
+    merged["object_index"] = np.concatenate([r[p["object_index"]] for p, r in zip(parts, remaps)]).astype(np.int32)
     # View numbers are per part; offset them so (object, view) stays unique after merging.
     offsets = np.cumsum([0] + [int(p["view_index"].max()) + 1 if len(p["view_index"]) else 0 for p in parts[:-1]])
     merged["view_index"] = np.concatenate([p["view_index"] + off for p, off in zip(parts, offsets)]).astype(np.int32)
-    for key in ("object_names", "object_categories", "object_splits"):
-        merged[key] = first[key]
+    merged["object_names"] = np.asarray(names)
+    merged["object_categories"] = np.asarray(categories)
+    merged["object_splits"] = np.asarray(splits)
     infos = [dataset_info(p) for p in parts]
     summary = summarise(merged)
     merged["config"] = np.asarray(json.dumps({"parts": infos, "summary": summary, "generation": infos[0].get("generation")}))

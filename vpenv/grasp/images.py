@@ -98,6 +98,43 @@ def select_channels(images: NDArray, channels: int) -> NDArray:
     return images[:, list(CHANNEL_INDEX[channels])]
 
 
+#: 15-channel indices whose pixels swap columns when the scene is mirrored in the hand's x-z
+#: plane (closing direction y -> -y): projections 1 and 2 have the closing direction as columns.
+MIRROR_FLIPPED_CHANNELS = frozenset(range(10))
+#: Channels the stored image cannot be mirrored from: projection 3's depth along y changes in
+#: value, and the occlusion channels are sampled on grids (range buffer, 3-pixel cells) that are
+#: not symmetric under the reflection.
+MIRROR_INEXACT_CHANNELS = frozenset({4, 9, 13, 14})
+
+
+def mirror_grasp_images(images: NDArray, channels: int) -> NDArray:
+    """The grasp images of the scene mirrored in the hand's approach/hand-axis plane (y -> -y).
+
+    A mirror image of a grasp is a grasp of the mirror image of the object: the antipodal test
+    and the hand's collisions are invariant under the reflection, so the label carries over and
+    the mirror is a label-preserving augmentation. Projections 1 and 2 swap their columns;
+    projection 3 keeps its pixels, but its depth channel (along y) changes in value, and the
+    occlusion channels are sampled on grids that are not mirror-symmetric; neither can be
+    recovered from the stored image. So only channel sets without them (the 3-channel
+    variant) can be mirrored exactly.
+
+    Raises:
+        ValueError: for a variant holding projection 3's depth channel (12 and 15 channels).
+    """
+    if channels not in CHANNEL_INDEX:
+        raise ValueError(f"channels must be one of {CHANNEL_VARIANTS}, got {channels!r}")
+    index = CHANNEL_INDEX[channels]
+    if MIRROR_INEXACT_CHANNELS & set(index):
+        raise ValueError(f"the {channels}-channel variant cannot be mirrored exactly (projection 3's depth along y)")
+    images = np.asarray(images)
+    if images.ndim != 4 or images.shape[1] != len(index):
+        raise ValueError(f"expected {channels}-channel images (N, {channels}, S, S), got shape {images.shape}")
+    out = images.copy()
+    flip = [i for i, c in enumerate(index) if c in MIRROR_FLIPPED_CHANNELS]
+    out[:, flip] = images[:, flip, :, ::-1]
+    return out
+
+
 def grasp_images(
     cloud: PointCloud,
     grasps: GraspSet,

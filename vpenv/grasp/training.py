@@ -3,6 +3,9 @@
 * Training uses only the examples of training objects; a validation set of whole *objects*
   (``val_fraction`` of them, seeded) is held out from those for early stopping, so no view of a
   validation object is ever trained on.
+* Each batch mirrors a random half of its images in the hand's x-z plane (a label-preserving
+  augmentation, see :func:`~vpenv.grasp.images.mirror_grasp_images`) for the variants that can
+  be mirrored exactly (3 channels); the others train on the images as they are.
 * Classes are balanced by weighting the cross-entropy with inverse class frequencies.
 * Adam, with the forward pass under bfloat16 autocast by default (~2.4x faster on CPUs with
   AVX512-BF16; weights, gradients and optimiser state stay float32);
@@ -26,7 +29,7 @@ from scipy.stats import rankdata
 
 from vpenv.grasp.classifier import GraspClassifier, LeNet
 from vpenv.grasp.dataset import SPLIT_CODES
-from vpenv.grasp.images import CHANNEL_INDEX
+from vpenv.grasp.images import CHANNEL_INDEX, MIRROR_INEXACT_CHANNELS, mirror_grasp_images
 
 
 @dataclass(frozen=True)
@@ -43,6 +46,7 @@ class TrainConfig:
     threads: int = 1
     max_train: int | None = None
     bf16: bool = True  # bfloat16 autocast for the forward pass (weights and Adam stay float32)
+    mirror: bool = True  # mirror augmentation where exact (3 channels)
 
     def __post_init__(self) -> None:
         if self.epochs < 1 or self.batch_size < 1 or self.patience < 1 or self.threads < 1:
@@ -154,6 +158,7 @@ def train_classifier(
     if len(train_idx) == 0 or len(val_idx) == 0:
         raise ValueError("no training or validation examples")
     chan = list(CHANNEL_INDEX[channels])
+    mirror = config.mirror and not (MIRROR_INEXACT_CHANNELS & set(chan))
 
     # Normalisation from the training images of this variant (a subsample is plenty).
     probe = train_idx if len(train_idx) <= 2000 else rng.choice(train_idx, size=2000, replace=False)
@@ -180,7 +185,11 @@ def train_classifier(
         bar = tqdm(list(_batches(order, config.batch_size)), desc=f"{channels}ch epoch {epoch + 1}", disable=not progress, leave=False)
         for batch in bar:
             batch = np.sort(batch)
-            x = classifier.prepare(images15[batch][:, chan]).contiguous(memory_format=torch.channels_last)
+            batch_images = images15[batch][:, chan]
+            if mirror:
+                flip = rng.random(len(batch)) < 0.5
+                batch_images[flip] = mirror_grasp_images(batch_images[flip], channels)
+            x = classifier.prepare(batch_images).contiguous(memory_format=torch.channels_last)
             y = torch.as_tensor(labels[batch].astype(np.int64))
             optimiser.zero_grad(set_to_none=True)
             with torch.autocast("cpu", dtype=torch.bfloat16, enabled=config.bf16):
@@ -228,6 +237,7 @@ def train_classifier(
         "val_objects": int(len(np.unique(data["object_index"][val_idx]))),
         "train_objects": int(len(np.unique(data["object_index"][train_idx]))),
         "test_examples": int(len(test_idx)),
+        "mirror_augmentation": bool(mirror),
         "best_epoch": best_epoch,
         "best_val_balanced_accuracy": best_acc,
         "train_seconds": time.perf_counter() - t_start,
