@@ -187,3 +187,29 @@ def test_view_seed_changes_views_not_objects():
     b = generate_dataset(GenerationConfig(**{**TINY, "max_per_set": 1, "views_per_object": 1, "view_seed": 5}), workers=1, progress=False)
     assert list(a["object_names"]) == list(b["object_names"])
     assert len(a["labels"]) != len(b["labels"]) or not np.array_equal(a["images"], b["images"])
+
+
+def test_an_object_with_a_broken_mesh_is_skipped_with_a_warning(monkeypatch):
+    import vpenv.grasp.dataset as dataset
+
+    class BrokenModel:
+        name, category = "broken", "other"
+
+        @property
+        def mesh(self):
+            raise ValueError("mesh file broken.obj is empty (no triangles)")
+
+    real = dataset._cached_objects
+    config = GenerationConfig(**dict(TINY, max_per_set=1))
+
+    def with_broken(cfg, split):
+        return real(cfg, split) + ((BrokenModel(),) if split == "train" else ())
+
+    monkeypatch.setattr(dataset, "_cached_objects", with_broken)
+    with pytest.warns(UserWarning, match="broken: mesh file broken.obj is empty"):
+        data = generate_dataset(config, workers=1, progress=False)
+    summary = json.loads(str(data["config"]))["summary"]
+    assert summary["skipped_objects"] == ["broken: mesh file broken.obj is empty (no triangles)"]
+    assert "broken" in list(data["object_names"])
+    broken_index = list(data["object_names"]).index("broken")
+    assert not np.any(data["object_index"] == broken_index) and len(data["labels"]) > 0

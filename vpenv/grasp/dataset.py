@@ -23,6 +23,7 @@ from __future__ import annotations
 import json
 import multiprocessing as mp
 import os
+import warnings
 from dataclasses import asdict, dataclass
 from functools import lru_cache
 from pathlib import Path
@@ -124,7 +125,9 @@ def generate_object(task: tuple[int, int, str, GenerationConfig]) -> dict[str, N
 
     ``task`` is ``(position in the split's object list, global object index, split, config)``;
     the worker rebuilds the (deterministic) object list itself, since lazily loaded meshes
-    cannot be sent between processes.
+    cannot be sent between processes. An object whose mesh cannot be loaded (pybullet_data
+    ships a few, e.g. ``random_urdfs/168`` with NaN vertices) gives no examples and a
+    ``"skipped"`` reason, which :func:`generate_dataset` warns about and lists in its summary.
     """
     from vpenv.grasp.ground_truth import MeshGroundTruth
     from vpenv.grasp.hand import HandGeometry
@@ -143,6 +146,11 @@ def generate_object(task: tuple[int, int, str, GenerationConfig]) -> dict[str, N
     intrinsics = CameraIntrinsics(width=config.width, height=config.height)
     camera = DepthCamera(intrinsics, noise=config.noise)
     out: dict[str, list] = {"images": [], "labels": [], "view_index": [], "widths": []}
+    size = config.image_size
+    try:
+        model.mesh  # noqa: B018 - loads the (lazy) mesh: a broken file is skipped, not fatal
+    except ValueError as exc:
+        return {**_empty_result(object_index, split, size), "skipped": f"{model.name}: {exc}"}
     with Scene(table=True) as scene:
         placed = scene.add_object(model, rng, collision="none")
         truth = MeshGroundTruth(placed.mesh_world, hand)
@@ -179,12 +187,25 @@ def generate_object(task: tuple[int, int, str, GenerationConfig]) -> dict[str, N
             out["labels"].append(labels[np.sort(take)])
             out["view_index"].append(np.full(len(chosen), view, dtype=np.int32))
             out["widths"].append(chosen.widths.astype(np.float32))
-    size = config.image_size
+    if not out["images"]:
+        return _empty_result(object_index, split, size)
     return {
         "images": np.concatenate(out["images"]) if out["images"] else np.zeros((0, 15, size, size), np.uint8),
         "labels": np.concatenate(out["labels"]) if out["labels"] else np.zeros(0, bool),
         "view_index": np.concatenate(out["view_index"]) if out["view_index"] else np.zeros(0, np.int32),
         "widths": np.concatenate(out["widths"]) if out["widths"] else np.zeros(0, np.float32),
+        "object_index": np.int32(object_index),
+        "split": np.int8(SPLIT_CODES[split]),
+    }
+
+
+def _empty_result(object_index: int, split: str, size: int) -> dict[str, Any]:
+    """What :func:`generate_object` returns for an object that gave no examples."""
+    return {
+        "images": np.zeros((0, 15, size, size), np.uint8),
+        "labels": np.zeros(0, bool),
+        "view_index": np.zeros(0, np.int32),
+        "widths": np.zeros(0, np.float32),
         "object_index": np.int32(object_index),
         "split": np.int8(SPLIT_CODES[split]),
     }
@@ -244,6 +265,9 @@ def generate_dataset(
                 bar.update(1)
     bar.close()
     results.sort(key=lambda r: int(r["object_index"]))
+    skipped = [r["skipped"] for r in results if "skipped" in r]
+    for reason in skipped:
+        warnings.warn(f"skipped an object whose mesh cannot be used: {reason}", stacklevel=2)
     size = config.image_size
     images = [r["images"] for r in results]
     data = {
@@ -267,6 +291,7 @@ def generate_dataset(
     data["object_splits"] = np.asarray(object_splits, dtype=str)
     summary = summarise(data)
     summary["before_balancing"] = raw
+    summary["skipped_objects"] = skipped
     data["config"] = np.asarray(json.dumps({"generation": asdict(config), "summary": summary}))
     return data
 
