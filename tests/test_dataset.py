@@ -213,3 +213,15 @@ def test_an_object_with_a_broken_mesh_is_skipped_with_a_warning(monkeypatch):
     assert "broken" in list(data["object_names"])
     broken_index = list(data["object_names"]).index("broken")
     assert not np.any(data["object_index"] == broken_index) and len(data["labels"]) > 0
+
+
+def test_train_merges_several_data_files_in_memory(tiny_dataset, tmp_path):
+    data, path = tiny_dataset
+    out = tmp_path / "assets"
+    assert main(["detector", "train", "--data", str(path), str(path), "--channels", "3", "--epochs", "1",
+                 "--batch-size", "8", "--val-fraction", "0.5", "--out", str(out), "--no-progress"]) == 0
+    card = json.loads((out / "classifier.json").read_text())
+    assert card["variants"]["3"]["test_examples"] == 2 * int(np.sum(data["split"] == 1))
+    assert f"--data {path} {path}" in card["variants"]["3"]["command"]
+    assert [p["file"] for p in card["dataset"]["parts"]] == [str(path), str(path)]
+    assert main(["detector", "train", "--data", str(path), str(tmp_path / "missing.npz"), "--out", str(out)]) == 1

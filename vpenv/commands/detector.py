@@ -56,7 +56,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     m.add_argument("--out", required=True, help="merged dataset to write (.npz)")
 
     t = sub.add_parser("train", help="train LeNet per channel variant", description=DESCRIPTION)
-    t.add_argument("--data", required=True, help="dataset written by `vpenv detector generate`")
+    t.add_argument("--data", required=True, nargs="+", help="dataset(s) written by `vpenv detector generate`; several are merged in memory")
     t.add_argument("--channels", type=_channels, default=[15, 12, 3], help="variants to train (default: 15,12,3)")
     t.add_argument("--out", default="vpenv/assets", help="folder for classifier_{C}ch.pt and the card (default: vpenv/assets)")
     t.add_argument("--epochs", type=int, default=10)
@@ -74,7 +74,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     t.add_argument("--no-progress", action="store_true")
 
     e = sub.add_parser("eval", help="held-out metrics per channel variant", description=DESCRIPTION)
-    e.add_argument("--data", required=True, help="dataset written by `vpenv detector generate` (its test objects are used)")
+    e.add_argument("--data", required=True, nargs="+", help="dataset(s) written by `vpenv detector generate` (their test objects are used)")
     e.add_argument("--weights", default="vpenv/assets", help="folder holding classifier_{C}ch.pt (default: vpenv/assets)")
     e.add_argument("--channels", type=_channels, default=[15, 12, 3])
     e.add_argument("--json", default=None, help="write the metrics to this JSON file")
@@ -106,6 +106,8 @@ def _command_line(args: argparse.Namespace) -> str:
             parts.append(flag)
         elif isinstance(value, list) and key == "files":
             parts += [str(v) for v in value]
+        elif isinstance(value, list) and key == "data":
+            parts += [flag] + [str(v) for v in value]
         elif isinstance(value, list):
             parts += [flag, ",".join(str(v) for v in value)]
         else:
@@ -169,12 +171,32 @@ def _merge(args: argparse.Namespace) -> int:
     return 0
 
 
+def _load_data(files: list[str]) -> dict:
+    """One dataset file, or several merged in memory (see ``merge_datasets``)."""
+    import numpy as np
+
+    from vpenv.grasp.dataset import dataset_info, load_dataset, merge_datasets
+
+    if len(files) == 1:
+        return load_dataset(files[0])
+    merged = merge_datasets([load_dataset(f) for f in files])
+    info = dataset_info(merged)
+    for part, name in zip(info["parts"], files):
+        part.setdefault("file", name)
+    merged["config"] = np.asarray(json.dumps(info))
+    return merged
+
+
 def _train(args: argparse.Namespace) -> int:
     from vpenv.grasp.dataset import dataset_info, load_dataset
     from vpenv.grasp.training import TrainConfig, evaluate_by_category, split_objects, train_classifier
     from vpenv.grasp.classifier import GraspClassifier
 
-    data = load_dataset(args.data)
+    try:
+        data = _load_data(args.data)
+    except ValueError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
     config = TrainConfig(
         epochs=args.epochs,
         batch_size=args.batch_size,
@@ -215,7 +237,7 @@ def _train(args: argparse.Namespace) -> int:
     card.setdefault("variants", {}).update(variants)
     card["command"] = _command_line(args)
     card["seed"] = args.seed
-    card["dataset"] = {"file": str(args.data), **dataset_info(data)}
+    card["dataset"] = {"file": " ".join(args.data), **dataset_info(data)}
     if args.default_channels is not None:
         card["default_channels"] = args.default_channels
     card.setdefault("default_channels", max(int(c) for c in card["variants"]))
@@ -270,6 +292,27 @@ def render_variant_card(card: dict, channels: str) -> str:
     return "\n".join(lines)
 
 
+def leaf_parts(info: dict) -> list[dict]:
+    """The generation runs behind a dataset's info, flattening merges of merges."""
+    parts = info.get("parts")
+    if not parts:
+        return [info] if info.get("command", "").startswith("vpenv detector generate") else []
+    return [leaf for part in parts for leaf in leaf_parts(part)]
+
+
+def _part_objects(part: dict) -> str:
+    gen = part.get("generation") or {}
+    summary = part.get("summary") or {}
+    views = gen.get("views_per_object")
+    test_views = gen.get("test_views_per_object")
+    return (
+        f"`{gen.get('objects')}`, at most {gen.get('max_per_set')} per set, {views} views per training object, "
+        f"{views if test_views is None else test_views} per test object; "
+        f"{(summary.get('train') or {}).get('objects_with_examples')} train / "
+        f"{(summary.get('test') or {}).get('objects_with_examples')} test objects with examples"
+    )
+
+
 def render_card(card: dict) -> str:
     """The Markdown card for the shipped classifiers (from the JSON card)."""
     summary = card.get("dataset", {}).get("summary", {})
@@ -285,17 +328,16 @@ def render_card(card: dict) -> str:
         "",
         "## How they were made",
         "",
-        *[f"- Data: `{part.get('command')}` ({part.get('seconds', 0):.0f} s)" for part in card.get("dataset", {}).get("parts", [])],
+        *[
+            f"- Data: `{part.get('command')}` ({part.get('seconds', 0):.0f} s): {_part_objects(part)}"
+            for part in leaf_parts(card.get("dataset", {}))
+        ],
         f"- Data{' merged' if card.get('dataset', {}).get('parts') else ''}: `{card.get('dataset', {}).get('command', 'vpenv detector generate ...')}`",
         "- Training (seed {}): ".format(card.get("seed"))
         + "; ".join(sorted({f"`{v.get('command', card.get('command'))}`" for v in card["variants"].values()})),
-        f"- Objects: `{gen.get('objects')}` (train split for training, test split held out), "
-        f"at most {gen.get('max_per_set')} per set; {gen.get('views_per_object')} views per training object, "
-        f"{gen.get('test_views_per_object') or gen.get('views_per_object')} per test object"
-        f"{' in each of ' + str(len(card['dataset']['parts'])) + ' parts (view seeds)' if card.get('dataset', {}).get('parts') else ''}, "
-        f"{gen.get('width')}x{gen.get('height')} depth, noise `{gen.get('noise')}`, "
-        f"{gen.get('num_samples')} samples in a {gen.get('roi_radius')} m ball per view, "
-        f"labels from the mesh ground truth.",
+        f"- Every view: {gen.get('width')}x{gen.get('height')} depth, noise `{gen.get('noise')}`, "
+        f"{gen.get('num_samples')} samples in a {gen.get('roi_radius')} m ball, labels from the mesh ground truth; "
+        "train split objects for training, test split objects held out.",
     ]
     for split in ("train", "test"):
         s = summary.get(split, {})
@@ -307,8 +349,8 @@ def render_card(card: dict) -> str:
         "",
         "## Held-out test metrics (objects never seen in training, balanced classes, score > 0)",
         "",
-        "| channels | accuracy | precision | recall | ROC AUC | test n | train n | val objects | best epoch | train s | file MB |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        "| channels | accuracy | precision | recall | ROC AUC | test n | train n | val objects | mirrored | best epoch | train s | file MB |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for key in sorted(card["variants"], key=int, reverse=True):
         v = card["variants"][key]
@@ -316,7 +358,7 @@ def render_card(card: dict) -> str:
         lines.append(
             f"| {key} | {_fmt(t.get('accuracy'))} | {_fmt(t.get('precision'))} | {_fmt(t.get('recall'))} | "
             f"{_fmt(t.get('roc_auc'))} | {t.get('n', 'n/a')} | {v['train_examples']} | {v['val_objects']} | "
-            f"{v['best_epoch']} | {v['train_seconds']:.0f} | {v['weights_bytes'] / 1e6:.2f} |"
+            f"{'yes' if v.get('mirror_augmentation') else 'no'} | {v['best_epoch']} | {v['train_seconds']:.0f} | {v['weights_bytes'] / 1e6:.2f} |"
         )
     lines += [
         "",
@@ -343,12 +385,16 @@ def _eval(args: argparse.Namespace) -> int:
     from vpenv.grasp.training import evaluate_by_category
 
     torch.set_num_threads(args.threads)
-    data = load_dataset(args.data)
+    try:
+        data = _load_data(args.data)
+    except ValueError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
     import numpy as np
 
     test_idx = np.nonzero(data["split"] == SPLIT_CODES["test"])[0]
     if len(test_idx) == 0:
-        print(f"error: {args.data} holds no test-object examples", file=sys.stderr)
+        print(f"error: {' '.join(args.data)} holds no test-object examples", file=sys.stderr)
         return 1
     results = {}
     print(f"{'channels':>8} {'accuracy':>9} {'precision':>9} {'recall':>7} {'roc_auc':>8} {'n':>6} {'tp':>5} {'fp':>5} {'tn':>5} {'fn':>5}")
@@ -368,7 +414,7 @@ def _eval(args: argparse.Namespace) -> int:
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         Path(args.json).write_text(
-            json.dumps(clean_json({"data": str(args.data), "command": _command_line(args), "variants": results}), indent=2)
+            json.dumps(clean_json({"data": " ".join(args.data), "command": _command_line(args), "variants": results}), indent=2)
             + "\n"
         )
         print(f"wrote {args.json}")
