@@ -225,3 +225,32 @@ def test_train_merges_several_data_files_in_memory(tiny_dataset, tmp_path):
     assert f"--data {path} {path}" in card["variants"]["3"]["command"]
     assert [p["file"] for p in card["dataset"]["parts"]] == [str(path), str(path)]
     assert main(["detector", "train", "--data", str(path), str(tmp_path / "missing.npz"), "--out", str(out)]) == 1
+
+
+def test_target_mode_keeps_only_candidates_near_a_true_target(monkeypatch):
+    """``candidates="target"``: every example lies in the neighbourhood of the view's target,
+    which is a true grasp drawn as the env draws it."""
+    import vpenv.grasp.dataset as dataset
+    import vpenv.grasp.sampler as sampler_mod
+    from vpenv.geometry import neighbourhood_mask
+
+    targets, searched = [], []
+    real_search = sampler_mod.CandidateSampler.search
+
+    def recording_search(self, points, normals, samples, neighbourhood=None):
+        result = real_search(self, points, normals, samples, neighbourhood)
+        targets.append(neighbourhood)
+        searched.append(result.grasps)
+        return result
+
+    monkeypatch.setattr(sampler_mod.CandidateSampler, "search", recording_search)
+    config = GenerationConfig(**dict(TINY, candidates="target", num_samples=80))
+    data = generate_dataset(config, workers=1, progress=False)
+    # (searches without a neighbourhood are the target draws on the mesh's surface cloud)
+    assert len(data["labels"]) > 0 and any(t is not None for t in targets)
+    for nb, grasps in zip(targets, searched):
+        if nb is not None and len(grasps):
+            assert np.all(neighbourhood_mask(nb.target_pose, grasps.poses, nb.hand_depth, 0.02, np.deg2rad(20.0)))
+    assert json.loads(str(data["config"]))["generation"]["candidates"] == "target"
+    with pytest.raises(ValueError, match="candidates"):
+        GenerationConfig(candidates="everything")

@@ -46,6 +46,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--num-samples", type=int, default=100, help="candidate samples per view in the ROI (default: 100)")
     g.add_argument("--max-per-class", type=int, default=16, help="examples per class kept per view (default: 16)")
     g.add_argument("--roi-radius", type=float, default=0.08, help="ball around a random surface point, m (default: 0.08)")
+    g.add_argument("--candidates", default="roi", choices=["roi", "target"],
+                   help="roi: every candidate in the ROI ball around a random object point (default); "
+                   "target: only those in the neighbourhood of a true target grasp, as the env's reward counts")
     g.add_argument("--workers", type=int, default=1, help="worker processes (default: 1)")
     g.add_argument("--seed", type=int, default=0, help="seeds the object choice and (unless --view-seed) the views")
     g.add_argument("--view-seed", type=int, default=None, help="seed of the views only: more views of the same objects")
@@ -136,6 +139,7 @@ def _generate(args: argparse.Namespace) -> int:
         max_per_class=args.max_per_class,
         seed=args.seed,
         view_seed=args.view_seed,
+        candidates=args.candidates,
     )
     t0 = time.perf_counter()
     data = generate_dataset(config, workers=args.workers, progress=not args.no_progress)

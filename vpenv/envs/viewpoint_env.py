@@ -43,6 +43,7 @@ from vpenv.envs.rendering import BLUE, GREEN, GREY, RED, YELLOW, ObserverCamera,
 from vpenv.grasp.grasps import GraspSet
 from vpenv.grasp.hand import HandGeometry
 from vpenv.grasp.sampler import TargetNeighbourhood
+from vpenv.grasp.targets import sample_true_target
 
 TARGET_MODES = ("ground_truth", "first_view")
 ACTION_TYPES = ("discrete", "continuous")
@@ -539,30 +540,14 @@ class ViewpointGraspEnv(gym.Env):
         return self._first_view_target(placed, rng)
 
     def _ground_truth_target(self, placed, rng: np.random.Generator, tries: int = 3, chunk: int = 32, max_labelled: int = 128):
-        """A random true grasp near a random surface point (the paper's offline protocol).
-
-        Candidates are sampled on the mesh's surface cloud in the ROI ball around a random
-        surface point (above the table by half the hand's height), then labelled in random
-        chunks until one holds a true grasp (at most ``max_labelled`` per point); the target is
-        a random true grasp of that chunk. ``None`` when ``tries`` points give none (objects
-        whose resting pose offers no grasp: the caller places another object).
-        """
-        gt = self._ground_truth_for(placed)
-        surface = gt.surface_cloud()
-        # grasp centres below half the hand's height would put a finger into the table
-        above = np.flatnonzero(surface.points[:, 2] > self.hand.hand_height / 2.0)
-        if above.size == 0:
-            return None
-        for _ in range(tries):
-            centre = surface.points[int(above[int(rng.integers(above.size))])]
-            candidates = self.target_sampler.sample(surface, rng, centre=centre, radius=self.roi_radius)
-            order = rng.permutation(len(candidates))[:max_labelled]
-            for start in range(0, len(order), chunk):
-                index = order[start : start + chunk]
-                labels = np.asarray(gt.label(candidates.subset(index)), dtype=bool)
-                if labels.any():
-                    return candidates.poses[int(rng.choice(index[labels]))], True, None, None
-        return None
+        """A random true grasp near a random surface point (the paper's offline protocol,
+        :func:`vpenv.grasp.targets.sample_true_target`); ``None`` when ``tries`` points give
+        none (objects whose resting pose offers no grasp: the caller places another object)."""
+        pose = sample_true_target(
+            self._ground_truth_for(placed), self.target_sampler, rng, self.roi_radius,
+            min_height=self.hand.hand_height / 2.0, tries=tries, chunk=chunk, max_labelled=max_labelled,
+        )
+        return None if pose is None else (pose, True, None, None)
 
     def _visible_object_point(self, image, placed, rng: np.random.Generator) -> NDArray[np.float64] | None:
         """A random world point of the object seen in ``image`` (``None`` if it is not seen)."""

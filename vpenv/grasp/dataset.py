@@ -6,8 +6,12 @@ For each object (one PyBullet scene per object) and each of its views:
 2. put the camera on a random point of the hemisphere around the object (elevation
    ``[min_elevation, max_elevation]``, distance ``[min_distance, max_distance]``), looking at
    the object's centre, and render a depth image (``width x height``, optional noise);
-3. pick a random observed object point as the region of interest (like the env's target
-   neighbourhood) and sample candidates in the ``roi_radius`` ball around it;
+3. ``candidates="roi"`` (default): pick a random observed object point as the region of
+   interest and sample candidates in the ``roi_radius`` ball around it;
+   ``candidates="target"``: draw a true target grasp as the env does
+   (:func:`~vpenv.grasp.targets.sample_true_target`), aim the camera at its centre and keep
+   only the candidates in its neighbourhood (``neighbourhood_distance``, ``neighbourhood_angle_deg``)
+   -- the near misses among them are the hard negatives that the env's reward counts;
 4. label every candidate with :class:`~vpenv.grasp.ground_truth.MeshGroundTruth`;
 5. keep at most ``max_per_class`` positives and as many negatives per view (random), and
    compute their 15-channel grasp images (the 12 and 3 channel variants are slices).
@@ -68,6 +72,10 @@ class GenerationConfig:
     image_size: int = 60
     seed: int = 0
     view_seed: int | None = None  # seeds the views only (objects from ``seed``); None = seed
+    candidates: str = "roi"  # "roi": all candidates in the ROI ball; "target": a true target's neighbourhood
+    neighbourhood_distance: float = 0.02
+    neighbourhood_angle_deg: float = 20.0
+    target_samples: int = 60
 
     def __post_init__(self) -> None:
         if self.views_per_object < 1:
@@ -78,6 +86,8 @@ class GenerationConfig:
             raise ValueError("need 0.2 <= min_distance <= max_distance (camera minimum range is 0.2 m)")
         if not 0 <= self.min_elevation_deg <= self.max_elevation_deg < 90:
             raise ValueError("need 0 <= min_elevation_deg <= max_elevation_deg < 90")
+        if self.candidates not in ("roi", "target"):
+            raise ValueError(f"candidates must be 'roi' or 'target', got {self.candidates!r}")
         if self.max_per_class < 1 or self.num_samples < 1:
             raise ValueError("max_per_class and num_samples must be >= 1")
         if self.max_per_set is not None and self.max_per_set < 1:
@@ -132,7 +142,9 @@ def generate_object(task: tuple[int, int, str, GenerationConfig]) -> dict[str, N
     from vpenv.grasp.ground_truth import MeshGroundTruth
     from vpenv.grasp.hand import HandGeometry
     from vpenv.grasp.images import ImageParams, grasp_images
-    from vpenv.grasp.sampler import CandidateSampler, SamplerParams
+    from vpenv.geometry import grasp_centre
+    from vpenv.grasp.sampler import CandidateSampler, SamplerParams, TargetNeighbourhood
+    from vpenv.grasp.targets import sample_true_target
     from vpenv.pointcloud import PointCloud
     from vpenv.sim import CameraIntrinsics, DepthCamera, Scene
 
@@ -142,6 +154,7 @@ def generate_object(task: tuple[int, int, str, GenerationConfig]) -> dict[str, N
     rng = np.random.default_rng([view_seed, SPLIT_CODES[split], object_index])
     hand = HandGeometry()
     sampler = CandidateSampler(hand, SamplerParams(num_samples=config.num_samples))
+    target_sampler = CandidateSampler(hand, SamplerParams(num_samples=config.target_samples))
     params = ImageParams(size=config.image_size, channels=15)
     intrinsics = CameraIntrinsics(width=config.width, height=config.height)
     camera = DepthCamera(intrinsics, noise=config.noise)
@@ -157,18 +170,27 @@ def generate_object(task: tuple[int, int, str, GenerationConfig]) -> dict[str, N
         bounds = placed.mesh_world.bounds
         target = bounds.mean(axis=0)
         for view in range(config.views_for(split)):
-            position = random_view(rng, target, config)
-            depth = camera.render(scene, position, target, rng)
+            neighbourhood, aim = None, target
+            if config.candidates == "target":
+                target_pose = sample_true_target(truth, target_sampler, rng, config.roi_radius, hand.hand_height / 2.0)
+                if target_pose is None:
+                    continue
+                neighbourhood = TargetNeighbourhood(
+                    target_pose, hand.hand_depth, config.neighbourhood_distance, np.deg2rad(config.neighbourhood_angle_deg)
+                )
+                aim = grasp_centre(target_pose, hand.hand_depth)
+            position = random_view(rng, aim, config)
+            depth = camera.render(scene, position, aim, rng)
             cloud = depth.to_point_cloud(min_height=0.002)
             if len(cloud) < 10:
                 continue
-            centre = cloud.points[rng.integers(len(cloud))]
+            centre = aim if neighbourhood is not None else cloud.points[rng.integers(len(cloud))]
             points, normals = sampler.preprocess(cloud, centre, config.roi_radius)
             n_samples = min(config.num_samples, len(points))
             if n_samples == 0:
                 continue
             index = np.sort(rng.choice(len(points), size=n_samples, replace=False))
-            grasps = sampler.search(points, normals, points[index]).grasps
+            grasps = sampler.search(points, normals, points[index], neighbourhood).grasps
             if len(grasps) == 0:
                 continue
             labels = np.asarray(truth.label(grasps), dtype=bool)
