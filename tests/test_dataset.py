@@ -254,3 +254,15 @@ def test_target_mode_keeps_only_candidates_near_a_true_target(monkeypatch):
     assert json.loads(str(data["config"]))["generation"]["candidates"] == "target"
     with pytest.raises(ValueError, match="candidates"):
         GenerationConfig(candidates="everything")
+
+
+def test_load_datasets_streams_files_into_the_same_merge(tiny_dataset, tmp_path):
+    from vpenv.grasp.dataset import load_datasets, merge_datasets
+
+    data, path = tiny_dataset
+    lazy = load_dataset(path, images=False)
+    assert lazy["image_shape"] == data["images"].shape and callable(lazy["images"])
+    streamed = load_datasets([path, path])
+    merged = merge_datasets([load_dataset(path), load_dataset(path)])
+    for key in ("images", "labels", "object_index", "view_index", "split", "object_names"):
+        np.testing.assert_array_equal(streamed[key], merged[key])

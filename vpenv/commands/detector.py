@@ -179,11 +179,11 @@ def _load_data(files: list[str]) -> dict:
     """One dataset file, or several merged in memory (see ``merge_datasets``)."""
     import numpy as np
 
-    from vpenv.grasp.dataset import dataset_info, load_dataset, merge_datasets
+    from vpenv.grasp.dataset import dataset_info, load_dataset, load_datasets
 
     if len(files) == 1:
         return load_dataset(files[0])
-    merged = merge_datasets([load_dataset(f) for f in files])
+    merged = load_datasets(files)
     info = dataset_info(merged)
     for part, name in zip(info["parts"], files):
         part.setdefault("file", name)

@@ -349,33 +349,95 @@ def save_dataset(path: str | os.PathLike, data: dict[str, NDArray]) -> Path:
     return path
 
 
-def load_dataset(path: str | os.PathLike) -> dict[str, NDArray]:
-    """Read a dataset written by :func:`save_dataset` (``allow_pickle=False``)."""
+def load_dataset(path: str | os.PathLike, images: bool = True) -> dict[str, NDArray]:
+    """Read a dataset written by :func:`save_dataset` (``allow_pickle=False``).
+
+    With ``images=False`` the images are not read: ``data["images"]`` is a zero-argument
+    callable that reads them and ``data["image_shape"]`` their shape (for
+    :func:`load_datasets`, which streams several files into one array).
+    """
     path = Path(path)
     if not path.is_file():
         raise ValueError(f"{path}: dataset file not found")
     try:
         with np.load(path, allow_pickle=False) as npz:
-            data = {k: npz[k] for k in npz.files}
+            data = {k: npz[k] for k in npz.files if k != "images" or images}
+            files = npz.files
+            shape, dtype = _npz_array_header(path, "images") if not images and "images" in files else (None, None)
+    except ValueError:
+        raise
     except Exception as exc:
         raise ValueError(f"{path}: cannot read dataset ({exc})") from exc
-    missing = [k for k in ARRAY_KEYS if k not in data]
+    missing = [k for k in ARRAY_KEYS if k not in files]
     if missing:
         raise ValueError(f"{path}: not a vpenv detector dataset (missing {missing})")
-    images = data["images"]
-    if images.ndim != 4 or images.shape[1] != 15 or images.dtype != np.uint8:
-        raise ValueError(f"{path}: images must be (N, 15, S, S) uint8, got {images.shape} {images.dtype}")
-    n = len(images)
+    if images:
+        shape, dtype = data["images"].shape, data["images"].dtype
+    if len(shape) != 4 or shape[1] != 15 or dtype != np.uint8:
+        raise ValueError(f"{path}: images must be (N, 15, S, S) uint8, got {shape} {dtype}")
+    n = shape[0]
     for key in ("labels", "object_index", "view_index", "split", "widths"):
         if len(data[key]) != n:
             raise ValueError(f"{path}: {key} has {len(data[key])} entries for {n} images")
     data["labels"] = data["labels"].astype(bool)
+    if not images:
+        data["image_shape"] = tuple(shape)
+        data["images"] = lambda: _read_images(path, n)
     return data
+
+
+def _npz_array_header(path: Path, key: str) -> tuple[tuple[int, ...], np.dtype]:
+    """Shape and dtype of one array of an ``.npz`` without reading its data."""
+    import zipfile
+
+    with zipfile.ZipFile(path) as archive, archive.open(f"{key}.npy") as member:
+        version = np.lib.format.read_magic(member)
+        read_header = np.lib.format.read_array_header_1_0 if version == (1, 0) else np.lib.format.read_array_header_2_0
+        shape, _, dtype = read_header(member)
+    return tuple(shape), np.dtype(dtype)
+
+
+def _read_images(path: Path, n: int) -> NDArray[np.uint8]:
+    with np.load(path, allow_pickle=False) as npz:
+        images = npz["images"]
+    if len(images) != n:
+        raise ValueError(f"{path}: changed while being read ({len(images)} images, expected {n})")
+    return images
 
 
 def dataset_info(data: dict[str, NDArray]) -> dict[str, Any]:
     """The JSON stored in ``config`` (generation settings and summary)."""
     return json.loads(str(data["config"]))
+
+
+def _image_shape(part: dict[str, Any]) -> tuple[int, ...]:
+    return tuple(part["images"].shape) if hasattr(part["images"], "shape") else tuple(part["image_shape"])
+
+
+def _concatenate_images(parts: list[dict[str, Any]]) -> NDArray[np.uint8]:
+    """The parts' images in one array; a part's ``images`` may be a zero-argument callable
+    that loads them (see :func:`load_datasets`), so only one part's images are held twice."""
+    shapes = [_image_shape(p) for p in parts]
+    out = np.empty((sum(s[0] for s in shapes), *shapes[0][1:]), dtype=np.uint8)
+    start = 0
+    for part, shape in zip(parts, shapes):
+        images = part["images"]() if callable(part["images"]) else part["images"]
+        out[start : start + shape[0]] = images
+        start += shape[0]
+        del images
+    return out
+
+
+def load_datasets(paths: list[str | os.PathLike]) -> dict[str, NDArray]:
+    """Several dataset files merged (:func:`merge_datasets`), reading one file's images at a
+    time into the merged array: the peak memory is the merged images plus one file's."""
+    if len(paths) == 1:
+        return load_dataset(paths[0])
+    parts = []
+    for path in paths:
+        data = load_dataset(path, images=False)
+        parts.append(data)
+    return merge_datasets(parts)
 
 
 def merge_datasets(parts: list[dict[str, NDArray]]) -> dict[str, NDArray]:
@@ -402,7 +464,7 @@ def merge_datasets(parts: list[dict[str, NDArray]]) -> dict[str, NDArray]:
     position: dict[str, int] = {}
     remaps = []
     for part in parts:
-        if part["images"].shape[1:] != first["images"].shape[1:]:
+        if _image_shape(part)[1:] != _image_shape(first)[1:]:
             raise ValueError("datasets to merge must have the same image shape")
         remap = np.empty(len(part["object_names"]), dtype=np.int32)
         for i, (name, category, split) in enumerate(
@@ -420,7 +482,8 @@ def merge_datasets(parts: list[dict[str, NDArray]]) -> dict[str, NDArray]:
                 )
             remap[i] = j
         remaps.append(remap)
-    merged = {k: np.concatenate([p[k] for p in parts]) for k in ("images", "labels", "split", "widths")}
+    merged = {k: np.concatenate([p[k] for p in parts]) for k in ("labels", "split", "widths")}
+    merged["images"] = _concatenate_images(parts)
     merged["object_index"] = np.concatenate([r[p["object_index"]] for p, r in zip(parts, remaps)]).astype(np.int32)
     # View numbers are per part; offset them so (object, view) stays unique after merging.
     offsets = np.cumsum([0] + [int(p["view_index"].max()) + 1 if len(p["view_index"]) else 0 for p in parts[:-1]])
