@@ -1,5 +1,6 @@
 """The shipped classifier weights: present, loadable safely, described by their card."""
 
+import hashlib
 import json
 from importlib import resources
 from pathlib import Path
@@ -19,6 +20,8 @@ def test_card_lists_every_variant_with_test_metrics():
     for key, variant in card["variants"].items():
         path = ASSETS / variant["weights_file"]
         assert path.is_file() and path.stat().st_size == variant["weights_bytes"]
+        # the card describes exactly the file that ships beside it
+        assert hashlib.sha256(path.read_bytes()).hexdigest() == variant["weights_sha256"]
         assert path.stat().st_size < 5_000_000
         assert variant["test"]["n"] > 0 and 0.0 <= variant["test"]["accuracy"] <= 1.0
     text = (ASSETS / "classifier.md").read_text()

@@ -146,3 +146,29 @@ def test_read_pcd_ascii_and_errors(tmp_path):
         read_pcd(binary)
     with pytest.raises(ValueError, match="not found"):
         read_pcd(tmp_path / "none.pcd")
+
+
+def test_table_height_drops_exactly_the_hands_the_ground_truth_puts_in_the_table():
+    from _clouds import cylinder_mesh, view_cloud
+
+    from vpenv.grasp.ground_truth import MeshGroundTruth
+    from vpenv.grasp.hand import HandGeometry, lowest_hand_height
+
+    # A cylinder lying on its side: many side grasps reach down past it into the table.
+    mesh = cylinder_mesh(radius=0.03, height=0.15)
+    mesh.apply_transform(np.array([[1, 0, 0, 0], [0, 0, -1, 0.0], [0, 1, 0, 0.03], [0, 0, 0, 1.0]]) @ np.array(
+        [[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, -0.075], [0, 0, 0, 1.0]]))
+    cloud = view_cloud(mesh, [0.25, 0.1, 0.3], [0.0, 0.0, 0.03], width=160, height=120)
+    centre = np.array([0.0, 0.0, 0.03])
+    sampler = CandidateSampler(params=SamplerParams(num_samples=80))
+    plain = GraspDetector(sampler).detect(cloud, np.random.default_rng(1), centre=centre, radius=0.08)
+    tabled = GraspDetector(sampler, table_height=0.0).detect(cloud, np.random.default_rng(1), centre=centre, radius=0.08)
+    truth = MeshGroundTruth(mesh, HandGeometry())
+    in_table = truth.label_details(plain.candidates).table
+    assert in_table.any() and not in_table.all()
+    # the same hand search, minus exactly the hands the ground truth finds in the table
+    np.testing.assert_array_equal(tabled.candidates.poses, plain.candidates.poses[~in_table])
+    assert not truth.label_details(tabled.candidates).table.any()
+    assert np.all(lowest_hand_height(tabled.candidates.poses, HandGeometry()) >= 0.0)
+    with pytest.raises(ValueError, match="table_height"):
+        GraspDetector(sampler, table_height=float("nan"))

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import math
 import shlex
@@ -229,6 +230,7 @@ def _train(args: argparse.Namespace) -> int:
         info["weights_file"] = path.name
         info["command"] = _command_line(args)
         info["weights_bytes"] = path.stat().st_size
+        info["weights_sha256"] = hashlib.sha256(path.read_bytes()).hexdigest()
         variants[str(channels)] = info
         test = info["test"] or {}
         print(
@@ -279,8 +281,8 @@ def render_variant_card(card: dict, channels: str) -> str:
         f"# `{variant.get('weights_file')}`: LeNet grasp classifier, {channels}-channel grasp images",
         "",
         f"- command: `{variant.get('command', card.get('command'))}`",
-        f"- seed: {variant.get('config', {}).get('seed', card.get('seed'))}; data: `{card.get('dataset', {}).get('file')}` "
-        f"made by `{card.get('dataset', {}).get('command', 'vpenv detector generate ...')}`",
+        f"- seed: {variant.get('config', {}).get('seed', card.get('seed'))}; data: `{variant.get('dataset_file') or card.get('dataset', {}).get('file')}` "
+        "made by the `vpenv detector generate` runs listed in `classifier.md`",
         f"- training examples: {variant.get('train_examples')} ({variant.get('train_objects')} objects), validation objects: "
         f"{variant.get('val_objects')}, best epoch {variant.get('best_epoch')}, {variant.get('train_seconds', 0):.0f} s",
         f"- held-out test ({summary.get('test', {}).get('objects_with_examples')} objects never seen in training, "

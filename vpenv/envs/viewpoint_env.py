@@ -149,6 +149,9 @@ class ViewpointGraspEnv(gym.Env):
         neighbourhood_distance: target neighbourhood, grasp-centre distance (m).
         neighbourhood_angle_deg: target neighbourhood, orientation angle (deg).
         target_samples: sampler samples used to find a ground-truth target.
+        table_filter: the detector drops candidates whose hand reaches below the table top
+            (z = 0). The wrist camera's cloud has the table removed, so without this the hand
+            search cannot see table collisions, which are then most false positives on cylinders.
         object_seed: seed of the procedural object sets.
         render_size: ``(width, height)`` of the ``rgb_array`` picture.
         device: torch device of the classifier.
@@ -186,6 +189,7 @@ class ViewpointGraspEnv(gym.Env):
         render_size: tuple[int, int] = (320, 240),
         device: str = "cpu",
         gt_cache_size: int = 8,
+        table_filter: bool = True,
     ) -> None:
         super().__init__()
         self._kwargs = dict(
@@ -197,6 +201,7 @@ class ViewpointGraspEnv(gym.Env):
             min_camera_height=min_camera_height, neighbourhood_distance=neighbourhood_distance,
             neighbourhood_angle_deg=neighbourhood_angle_deg, target_samples=target_samples,
             object_seed=object_seed, render_size=tuple(render_size), device=device, gt_cache_size=gt_cache_size,
+            table_filter=bool(table_filter),
         )
         self._scene = None
         self._closed = False
@@ -249,7 +254,9 @@ class ViewpointGraspEnv(gym.Env):
         self.camera = DepthCamera(self.intrinsics, noise=noise)
         self.sampler = CandidateSampler(self.hand, SamplerParams(num_samples=int(num_samples), hand_axis=sampler))
         self.target_sampler = CandidateSampler(self.hand, SamplerParams(num_samples=int(target_samples), hand_axis=sampler))
-        self.detector = GraspDetector(self.sampler, self._load_classifier(classifier, device))
+        self.detector = GraspDetector(
+            self.sampler, self._load_classifier(classifier, device), table_height=0.0 if table_filter else None
+        )
         self.observer = ObserverCamera(width=int(render_size[0]), height=int(render_size[1]))
 
         k = self.views.num_views

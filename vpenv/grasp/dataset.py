@@ -76,6 +76,7 @@ class GenerationConfig:
     neighbourhood_distance: float = 0.02
     neighbourhood_angle_deg: float = 20.0
     target_samples: int = 60
+    table_filter: bool = True  # drop hands reaching below the table top, as the env's detector does
 
     def __post_init__(self) -> None:
         if self.views_per_object < 1:
@@ -140,7 +141,7 @@ def generate_object(task: tuple[int, int, str, GenerationConfig]) -> dict[str, N
     ``"skipped"`` reason, which :func:`generate_dataset` warns about and lists in its summary.
     """
     from vpenv.grasp.ground_truth import MeshGroundTruth
-    from vpenv.grasp.hand import HandGeometry
+    from vpenv.grasp.hand import HandGeometry, lowest_hand_height
     from vpenv.grasp.images import ImageParams, grasp_images
     from vpenv.geometry import grasp_centre
     from vpenv.grasp.sampler import CandidateSampler, SamplerParams, TargetNeighbourhood
@@ -191,6 +192,8 @@ def generate_object(task: tuple[int, int, str, GenerationConfig]) -> dict[str, N
                 continue
             index = np.sort(rng.choice(len(points), size=n_samples, replace=False))
             grasps = sampler.search(points, normals, points[index], neighbourhood).grasps
+            if config.table_filter and len(grasps):
+                grasps = grasps.subset(lowest_hand_height(grasps.poses, hand) >= 0.0)
             if len(grasps) == 0:
                 continue
             labels = np.asarray(truth.label(grasps), dtype=bool)

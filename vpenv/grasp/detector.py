@@ -3,7 +3,8 @@
 Stages, each timed in milliseconds in :attr:`Detection.timings`:
 
 ``preprocess``  crop to the workspace ball, voxelise, normals (:meth:`CandidateSampler.preprocess`)
-``sampling``    draw the samples and run the hand search (:meth:`CandidateSampler.search`)
+``sampling``    draw the samples and run the hand search (:meth:`CandidateSampler.search`); with a
+                ``table_height``, drop the hands that reach below the table top
 ``keep``        the caller's filter on the candidates (e.g. the env's target neighbourhood)
 ``images``      grasp images of the kept candidates
 ``classification``  classifier scores of the kept candidates
@@ -26,6 +27,7 @@ from numpy.typing import NDArray
 
 from vpenv.grasp.classifier import GraspClassifier
 from vpenv.grasp.grasps import GraspSet
+from vpenv.grasp.hand import lowest_hand_height
 from vpenv.grasp.images import ImageParams, grasp_images
 from vpenv.grasp.sampler import CandidateSampler, TargetNeighbourhood
 from vpenv.pointcloud import PointCloud
@@ -43,8 +45,8 @@ class Detection:
             classifier is set) and ``labels`` (when ground truth is given).
         num_points: points the hand search saw (after crop and voxelisation).
         num_samples: sample points drawn.
-        num_found: candidates the hand search found (before ``keep``; with ``neighbourhood``,
-            those inside it).
+        num_found: candidates the hand search found (before ``keep``, after the table test;
+            with ``neighbourhood``, those inside it).
         num_kept: candidates left after ``keep`` (= ``len(candidates)``).
         threshold: score above which a candidate is a positive.
         timings: milliseconds per stage (see module docstring).
@@ -93,6 +95,11 @@ class GraspDetector:
         classifier: scores candidates; ``None`` skips images and classification.
         image_params: grasp image geometry; its ``channels`` must match the classifier's.
         threshold: positives are candidates with score > threshold (GPD: 0).
+        table_height: height of a known table top (m) or ``None``. The clouds the detector sees
+            have the table removed, so the hand search cannot find collisions with it (GPD finds
+            them among the table's points); with a height, a candidate whose hand (palm and
+            fingers' bounding box) reaches below it is dropped with the other colliding hands.
+        palm_thickness: the palm's depth behind the fingers for that test (m).
     """
 
     def __init__(
@@ -101,6 +108,8 @@ class GraspDetector:
         classifier: GraspClassifier | None = None,
         image_params: ImageParams | None = None,
         threshold: float = 0.0,
+        table_height: float | None = None,
+        palm_thickness: float = 0.01,
     ) -> None:
         if not isinstance(sampler, CandidateSampler):
             raise TypeError(f"sampler must be a CandidateSampler, got {type(sampler).__name__}")
@@ -119,6 +128,10 @@ class GraspDetector:
         self.classifier = classifier
         self.image_params = image_params
         self.threshold = float(threshold)
+        if table_height is not None and not np.isfinite(table_height):
+            raise ValueError(f"table_height must be a finite height or None, got {table_height!r}")
+        self.table_height = None if table_height is None else float(table_height)
+        self.palm_thickness = float(palm_thickness)
 
     @classmethod
     def default(cls, channels: int | None = None, device: str = "cpu", **sampler_params) -> "GraspDetector":
@@ -170,6 +183,9 @@ class GraspDetector:
         if n_samples:
             index = np.sort(rng.choice(len(points), size=n_samples, replace=False))
             found = self.sampler.search(points, normals, points[index], neighbourhood).grasps
+            if self.table_height is not None and len(found):
+                above = lowest_hand_height(found.poses, self.sampler.hand, self.palm_thickness) >= self.table_height
+                found = found.subset(above)
         else:
             found = GraspSet.empty()
         timings["sampling"] = _ms(t0)

@@ -33,7 +33,7 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.spatial import cKDTree
 
 from vpenv.grasp.grasps import GraspSet
-from vpenv.grasp.hand import HandGeometry
+from vpenv.grasp.hand import HandGeometry, hand_box_corners
 from vpenv.pointcloud import PointCloud
 
 FloatArray = NDArray[np.float64]
@@ -161,11 +161,7 @@ class MeshGroundTruth:
         fingers = [(x, sy * y_f, 0.0) for x in xs for sy in (-1.0, 1.0)]
         palm = [(-0.5 * p.palm_thickness, y, 0.0) for y in np.linspace(-0.5, 0.5, 5) * (h.outer_diameter - h.finger_width)]
         self._probes = np.array(fingers + palm)
-        corners = np.array(np.meshgrid([-p.palm_thickness, h.hand_depth], [-0.5, 0.5], [-1.0, 1.0], indexing="ij"))
-        corners = corners.reshape(3, -1).T
-        corners[:, 1] *= h.outer_diameter
-        corners[:, 2] *= h.hand_height
-        self._corners = corners
+        self._corners = hand_box_corners(h, p.palm_thickness)
 
     # ------------------------------------------------------------------ pose and surface
     @property

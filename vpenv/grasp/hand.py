@@ -4,6 +4,9 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass
 
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
 
 @dataclass(frozen=True)
 class HandGeometry:
@@ -38,3 +41,20 @@ class HandGeometry:
 
     def to_dict(self) -> dict[str, float]:
         return asdict(self)
+
+
+def hand_box_corners(hand: HandGeometry, palm_thickness: float = 0.01) -> NDArray[np.float64]:
+    """The 8 corners ``(8, 3)`` of the hand's bounding box in the hand frame: palm and fingers,
+    ``-palm_thickness <= x <= hand_depth``, ``|y| <= outer_diameter / 2``, ``|z| <= hand_height``."""
+    corners = np.array(np.meshgrid([-palm_thickness, hand.hand_depth], [-0.5, 0.5], [-1.0, 1.0], indexing="ij"))
+    corners = corners.reshape(3, -1).T
+    corners[:, 1] *= hand.outer_diameter
+    corners[:, 2] *= hand.hand_height
+    return corners
+
+
+def lowest_hand_height(poses: ArrayLike, hand: HandGeometry, palm_thickness: float = 0.01) -> NDArray[np.float64]:
+    """World height ``(N,)`` of the lowest corner of each hand's bounding box (poses ``(N, 4, 4)``)."""
+    poses = np.asarray(poses, dtype=np.float64).reshape(-1, 4, 4)
+    corners = hand_box_corners(hand, palm_thickness)
+    return (np.einsum("nj,kj->nk", poses[:, 2, :3], corners) + poses[:, 2, 3, None]).min(axis=1, initial=np.inf)

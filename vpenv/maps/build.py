@@ -153,7 +153,8 @@ class ObjectCollector:
             classifier = load_default_classifier(config.channels)
         else:
             classifier = GraspClassifier.load(config.classifier, channels=config.channels)
-        self.detector = GraspDetector(self.sampler, classifier)
+        # As the env's detector: the table (top at z = 0) is known, hands reaching below it are dropped.
+        self.detector = GraspDetector(self.sampler, classifier, table_height=0.0)
         self.camera = DepthCamera(CameraIntrinsics(width=config.width, height=config.height), noise=config.noise)
         self.grid = view_grid(config.elevations_deg, config.azimuths)
 
