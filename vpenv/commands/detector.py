@@ -338,7 +338,11 @@ def render_card(card: dict) -> str:
             f"- Data: `{part.get('command')}` ({part.get('seconds', 0):.0f} s): {_part_objects(part)}"
             for part in leaf_parts(card.get("dataset", {}))
         ],
-        f"- Data{' merged' if card.get('dataset', {}).get('parts') else ''}: `{card.get('dataset', {}).get('command', 'vpenv detector generate ...')}`",
+        (
+            f"- Data{' merged' if card.get('dataset', {}).get('parts') else ''}: `{card['dataset']['command']}`"
+            if card.get("dataset", {}).get("command")
+            else "- Data merged in memory by the training command (`--data` with several files)"
+        ),
         "- Training (seed {}): ".format(card.get("seed"))
         + "; ".join(sorted({f"`{v.get('command', card.get('command'))}`" for v in card["variants"].values()})),
         f"- Every view: {gen.get('width')}x{gen.get('height')} depth, noise `{gen.get('noise')}`, "
