@@ -215,10 +215,7 @@ def generate_object(task: tuple[int, int, str, GenerationConfig]) -> dict[str, N
     if not out["images"]:
         return _empty_result(object_index, split, size)
     return {
-        "images": np.concatenate(out["images"]) if out["images"] else np.zeros((0, 15, size, size), np.uint8),
-        "labels": np.concatenate(out["labels"]) if out["labels"] else np.zeros(0, bool),
-        "view_index": np.concatenate(out["view_index"]) if out["view_index"] else np.zeros(0, np.int32),
-        "widths": np.concatenate(out["widths"]) if out["widths"] else np.zeros(0, np.float32),
+        **{key: np.concatenate(values) for key, values in out.items()},
         "object_index": np.int32(object_index),
         "split": np.int8(SPLIT_CODES[split]),
     }
@@ -436,11 +433,7 @@ def load_datasets(paths: list[str | os.PathLike]) -> dict[str, NDArray]:
     time into the merged array: the peak memory is the merged images plus one file's."""
     if len(paths) == 1:
         return load_dataset(paths[0])
-    parts = []
-    for path in paths:
-        data = load_dataset(path, images=False)
-        parts.append(data)
-    return merge_datasets(parts)
+    return merge_datasets([load_dataset(path, images=False) for path in paths])
 
 
 def merge_datasets(parts: list[dict[str, NDArray]]) -> dict[str, NDArray]:

@@ -33,7 +33,7 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.spatial import cKDTree
 
 from vpenv.grasp.grasps import GraspSet
-from vpenv.grasp.hand import HandGeometry, hand_box_corners
+from vpenv.grasp.hand import HandGeometry, lowest_hand_height
 from vpenv.pointcloud import PointCloud
 
 FloatArray = NDArray[np.float64]
@@ -161,7 +161,6 @@ class MeshGroundTruth:
         fingers = [(x, sy * y_f, 0.0) for x in xs for sy in (-1.0, 1.0)]
         palm = [(-0.5 * p.palm_thickness, y, 0.0) for y in np.linspace(-0.5, 0.5, 5) * (h.outer_diameter - h.finger_width)]
         self._probes = np.array(fingers + palm)
-        self._corners = hand_box_corners(h, p.palm_thickness)
 
     # ------------------------------------------------------------------ pose and surface
     @property
@@ -242,8 +241,7 @@ class MeshGroundTruth:
         p = self.params
         # Table: the lowest corner of the hand's bounding box (which is part of the hand).
         if p.table_collision:
-            corner_z = np.einsum("nj,kj->nk", poses[:, 2, :3], self._corners) + poses[:, 2, 3, None]
-            details.table = finite & (corner_z.min(axis=1) < p.table_z)
+            details.table = finite & (lowest_hand_height(poses, self.hand, p.palm_thickness) < p.table_z)
         # Grasps in the object frame.
         local = np.einsum("ij,njk->nik", self._pose_inv, np.where(finite[:, None, None], poses, np.eye(4)))
         rot, pos = local[:, :3, :3], local[:, :3, 3]
