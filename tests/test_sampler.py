@@ -215,6 +215,74 @@ def test_estimated_normals_face_the_camera(box_view):
     np.testing.assert_allclose(np.linalg.norm(ref, axis=1), 1.0, atol=1e-9)
 
 
+def _brute_force_normals(points, radius, viewpoint):
+    """Per-point PCA normals (centred covariance of the neighbours within ``radius``)."""
+    normals = np.empty_like(points)
+    for i, p in enumerate(points):
+        to_view = (viewpoint - p) / np.linalg.norm(viewpoint - p)
+        nb = points[np.linalg.norm(points - p, axis=1) <= radius]
+        if len(nb) < 3:
+            normals[i] = to_view
+            continue
+        d = nb - nb.mean(axis=0)
+        normal = np.linalg.eigh(d.T @ d / len(nb))[1][:, 0]
+        normals[i] = normal if normal @ to_view >= 0 else -normal
+    return normals
+
+
+def test_estimated_normals_match_brute_force_pca():
+    rng = np.random.default_rng(3)
+    points = rng.uniform(-1.0, 1.0, (400, 3)) * [0.1, 0.08, 0.02] + [0.4, -0.3, 0.5]
+    # Isolated points and a pair: fewer than three neighbours, so they face the viewpoint.
+    points = np.vstack([points, [[1.0, 1.0, 1.0], [-1.0, 1.0, 1.0], [-1.0, 1.0, 1.01]]])
+    viewpoint = np.array([0.2, 0.1, 1.2])
+    normals = estimate_normals(points, 0.03, viewpoint)
+    np.testing.assert_allclose(normals, _brute_force_normals(points, 0.03, viewpoint), atol=1e-9)
+    to_view = (viewpoint - points[-3:]) / np.linalg.norm(viewpoint - points[-3:], axis=1, keepdims=True)
+    np.testing.assert_allclose(normals[-3:], to_view, atol=1e-12)
+
+
+def test_estimated_normals_of_a_plane_and_a_sphere():
+    rng = np.random.default_rng(4)
+    axis = np.array([1.0, -2.0, 2.0]) / 3.0
+    u = np.cross(axis, [1.0, 0.0, 0.0])
+    u /= np.linalg.norm(u)
+    v = np.cross(axis, u)
+    uv = rng.uniform(-0.05, 0.05, (500, 2))
+    plane = 0.3 * axis + uv[:, :1] * u + uv[:, 1:] * v
+    # Viewed from either side, the normal is the plane normal signed towards the viewpoint.
+    for side in (1.0, -1.0):
+        normals = estimate_normals(plane, 0.02, 0.3 * axis + side * 0.5 * axis + 0.01 * u)
+        np.testing.assert_allclose(normals, np.tile(side * axis, (len(plane), 1)), atol=1e-9)
+    # Fibonacci sphere seen from its centre: normals point inwards, along the radius.
+    k = np.arange(2000) + 0.5
+    z = 1.0 - 2.0 * k / 2000
+    phi = np.pi * (1.0 + 5**0.5) * k
+    radial = np.column_stack([np.sqrt(1.0 - z**2) * np.cos(phi), np.sqrt(1.0 - z**2) * np.sin(phi), z])
+    centre = np.array([0.1, 0.2, 0.3])
+    normals = estimate_normals(centre + 0.05 * radial, 0.01, centre)
+    assert np.all(np.einsum("ij,ij->i", normals, -radial) > 0.999)
+
+
+@pytest.mark.parametrize("spread", [1.0, 50.0], ids=["dense-grid", "sparse-grid"])
+def test_voxelize_equals_unique_reference(spread):
+    """Same centroids in the same order as a per-voxel ``np.unique`` reference, whether the
+    grid is small (a few cells per point: histogram path) or mostly empty (sort path)."""
+    rng = np.random.default_rng(5)
+    points = rng.uniform(-1.0, 1.0, (3000, 3)) * [0.03, 0.03, 0.005] - 0.01
+    points[:10] *= spread  # far outliers make the grid much larger than the cloud
+    normals = rng.normal(size=(3000, 3))
+    pts, nrm = voxelize(points, normals, 0.004)
+    keys = np.floor(points / 0.004).astype(np.int64)
+    _, inverse, counts = np.unique(keys, axis=0, return_inverse=True, return_counts=True)
+    inverse = inverse.ravel()
+    ref = np.column_stack([np.bincount(inverse, weights=points[:, d]) for d in range(3)]) / counts[:, None]
+    avg = np.column_stack([np.bincount(inverse, weights=normals[:, d]) for d in range(3)])
+    keep = np.linalg.norm(avg, axis=1) > 1e-6 * counts
+    np.testing.assert_array_equal(pts, ref[keep])
+    np.testing.assert_allclose(nrm, avg[keep] / np.linalg.norm(avg[keep], axis=1, keepdims=True), atol=1e-12)
+
+
 @pytest.mark.parametrize(
     "cloud",
     [

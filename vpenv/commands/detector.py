@@ -1,4 +1,5 @@
-"""``vpenv detector generate|train|eval``: classifier training data, training, held-out metrics."""
+"""``vpenv detector generate|merge|train|calibrate|eval``: classifier training data, training,
+int8 calibration, held-out metrics."""
 
 from __future__ import annotations
 
@@ -20,8 +21,21 @@ DESCRIPTION = (
     "point, label them with the mesh ground truth, balance and store 15-channel grasp images (.npz). "
     "train: train LeNet for each channel variant with a validation split of training objects and early "
     "stopping; writes classifier_{C}ch.pt and the card classifier.json/.md. eval: metrics on the test "
-    "objects (never seen in training) for each variant."
+    "objects (never seen in training) for each variant and inference precision. calibrate: measure the "
+    "activation ranges int8 inference needs on a seeded sample of training images and store them in the "
+    "weights files (train does it too)."
 )
+#: Training images the int8 calibration sees (seeded sample of the training split).
+CALIBRATION_SAMPLES = 2000
+
+
+def _precisions(text: str) -> list[str]:
+    from vpenv.grasp.inference import PRECISION_NAMES
+
+    values = [v.strip() for v in text.split(",") if v.strip()]
+    if not values or any(v not in PRECISION_NAMES for v in values):
+        raise argparse.ArgumentTypeError(f"precision must be a comma list of {', '.join(PRECISION_NAMES)} (got {text!r})")
+    return values
 
 
 def _channels(text: str) -> list[int]:
@@ -77,12 +91,21 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     t.add_argument("--seed", type=int, default=0)
     t.add_argument("--no-progress", action="store_true")
 
+    c = sub.add_parser("calibrate", help="store int8 activation ranges in weights files", description=DESCRIPTION)
+    c.add_argument("--data", required=True, nargs="+", help="dataset(s) whose training-split images are sampled")
+    c.add_argument("--weights", default="vpenv/assets", help="folder holding classifier_{C}ch.pt and the card (default: vpenv/assets)")
+    c.add_argument("--channels", type=_channels, default=[15, 12, 3])
+    c.add_argument("--samples", type=int, default=CALIBRATION_SAMPLES, help=f"training images sampled (default: {CALIBRATION_SAMPLES})")
+    c.add_argument("--seed", type=int, default=0)
+
     e = sub.add_parser("eval", help="held-out metrics per channel variant", description=DESCRIPTION)
     e.add_argument("--data", required=True, nargs="+", help="dataset(s) written by `vpenv detector generate` (their test objects are used)")
     e.add_argument("--weights", default="vpenv/assets", help="folder holding classifier_{C}ch.pt (default: vpenv/assets)")
     e.add_argument("--channels", type=_channels, default=[15, 12, 3])
     e.add_argument("--json", default=None, help="write the metrics to this JSON file")
     e.add_argument("--threads", type=int, default=1)
+    e.add_argument("--precision", type=_precisions, default=["float32"],
+                   help="inference precisions to evaluate, comma list of float32, bfloat16, int8 (default: float32)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -95,7 +118,9 @@ def run(args: argparse.Namespace) -> int:
         return _merge(args)
     if action == "eval":
         return _eval(args)
-    print("usage: vpenv detector {generate,train,eval} ...", file=sys.stderr)
+    if action == "calibrate":
+        return _calibrate(args)
+    print("usage: vpenv detector {generate,merge,train,calibrate,eval} ...", file=sys.stderr)
     return 2
 
 
@@ -221,12 +246,14 @@ def _train(args: argparse.Namespace) -> int:
     for channels in args.channels:
         classifier, info = train_classifier(data, channels, config, progress=not args.no_progress)
         classifier.meta["command"] = _command_line(args)
+        info["calibration"] = calibrate_classifier(classifier, data, CALIBRATION_SAMPLES, args.seed)
         path = classifier.save(out / f"classifier_{channels}ch.pt", dtype=args.weights_dtype)
         stored = GraspClassifier.load(path, channels=channels)  # metrics of the weights as shipped
         stored.net.eval()
         by_category = evaluate_by_category(stored, data, test_idx) if len(test_idx) else {}
         info["test"] = by_category.get("all")
         info["test_by_category"] = {k: v for k, v in by_category.items() if k != "all"}
+        info["test_by_precision"] = precision_metrics(path, channels, data, test_idx)
         info["weights_file"] = path.name
         info["command"] = _command_line(args)
         info["weights_bytes"] = path.stat().st_size
@@ -381,10 +408,116 @@ def render_card(card: dict) -> str:
         cats = card["variants"][key].get("test_by_category") or {}
         cells = [f"{_fmt((cats.get(c) or {}).get('accuracy'))} ({(cats.get(c) or {}).get('n', 0)})" for c in ("box", "cylinder", "other")]
         lines.append(f"| {key} | " + " | ".join(cells) + " |")
+    if any(v.get("test_by_precision") for v in card["variants"].values()):
+        lines += [
+            "",
+            "Test accuracy (ROC AUC) by inference precision, same weights and test set "
+            "(`GraspClassifier(precision=...)`; int8 uses the activation ranges stored in the file):",
+            "",
+            "| channels | float32 | bfloat16 | int8 | int8 calibration |",
+            "|---|---|---|---|---|",
+        ]
+        for key in sorted(card["variants"], key=int, reverse=True):
+            v = card["variants"][key]
+            cells = [v.get("test") or {}] + [(v.get("test_by_precision") or {}).get(p) or {} for p in ("bfloat16", "int8")]
+            text = [f"{_fmt(c.get('accuracy'))} ({_fmt(c.get('roc_auc'))})" for c in cells]
+            cal = v.get("calibration") or {}
+            how = f"{cal.get('samples')} training images, seed {cal.get('seed')}" if cal else "none"
+            lines.append(f"| {key} | " + " | ".join(text) + f" | {how} |")
+        commands = sorted({(v.get("calibration") or {}).get("command") for v in card["variants"].values()} - {None})
+        if commands:
+            lines += ["", "Calibrated by " + "; ".join(f"`{c}`" for c in commands) + "."]
     for note in card.get("notes", []):
         lines += ["", note]
     lines.append("")
     return "\n".join(lines)
+
+
+def calibration_images(data: dict, channels: int, samples: int, seed: int):
+    """A seeded sample of at most ``samples`` training-split images of ``data`` (``channels`` variant)."""
+    import numpy as np
+
+    from vpenv.grasp.dataset import SPLIT_CODES
+    from vpenv.grasp.images import select_channels
+
+    train = np.nonzero(np.asarray(data["split"]) == SPLIT_CODES["train"])[0]
+    if len(train) == 0:
+        raise ValueError("the data hold no training-split examples to calibrate on")
+    rng = np.random.default_rng([seed, channels])
+    pick = np.sort(rng.choice(train, size=min(samples, len(train)), replace=False))
+    return select_channels(data["images"][pick], channels)
+
+
+def calibrate_classifier(classifier, data: dict, samples: int, seed: int) -> dict:
+    """Measure ``classifier``'s int8 activation ranges on training images; returns the record
+    the card keeps (samples, seed, ranges)."""
+    images = calibration_images(data, classifier.channels, samples, seed)
+    ranges = classifier.calibrate(images)
+    return {"samples": int(len(images)), "seed": int(seed), "split": "train", "activation_ranges": ranges}
+
+
+def precision_metrics(path: Path, channels: int, data: dict, test_idx) -> dict:
+    """Held-out metrics of a weights file under each fast inference precision (bfloat16, int8)."""
+    from vpenv.grasp.classifier import GraspClassifier
+    from vpenv.grasp.training import evaluate_classifier
+
+    if len(test_idx) == 0:
+        return {}
+    out = {}
+    for inference in ("bfloat16", "int8"):
+        try:
+            classifier = GraspClassifier.load(path, channels=channels, precision=inference)
+        except ValueError:  # e.g. int8 without activation ranges
+            continue
+        out[inference] = evaluate_classifier(classifier, data["images"], data["labels"], test_idx)
+    return out
+
+
+def _calibrate(args: argparse.Namespace) -> int:
+    import numpy as np
+    import torch
+
+    from vpenv.grasp.classifier import GraspClassifier
+    from vpenv.grasp.dataset import SPLIT_CODES
+
+    try:
+        data = _load_data(args.data)
+    except ValueError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
+    folder = Path(args.weights)
+    card_path = folder / "classifier.json"
+    card = json.loads(card_path.read_text()) if card_path.is_file() else {}
+    for channels in args.channels:
+        path = folder / f"classifier_{channels}ch.pt"
+        classifier = GraspClassifier.load(path, channels=channels)
+        try:
+            record = calibrate_classifier(classifier, data, args.samples, args.seed)
+        except ValueError as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            return 1
+        # Rewrite only the ranges: the stored tensors stay exactly as they were.
+        state = torch.load(path, map_location="cpu", weights_only=True)
+        state["activation_ranges"] = record["activation_ranges"]
+        torch.save(state, path)
+        record["command"] = _command_line(args)
+        record["data"] = " ".join(args.data)
+        variant = card.get("variants", {}).get(str(channels))
+        if variant is not None:
+            variant["calibration"] = record
+            test_idx = np.nonzero(np.asarray(data["split"]) == SPLIT_CODES["test"])[0]
+            variant["test_by_precision"] = precision_metrics(path, channels, data, test_idx)
+            variant["weights_bytes"] = path.stat().st_size
+            variant["weights_sha256"] = hashlib.sha256(path.read_bytes()).hexdigest()
+        ranges = ", ".join(f"{k} [{lo:.2f}, {hi:.2f}]" for k, (lo, hi) in record["activation_ranges"].items())
+        print(f"[{channels}ch] {record['samples']} training images: {ranges}; wrote {path}")
+    if card:
+        card_path.write_text(json.dumps(clean_json(card), indent=2) + "\n")
+        (folder / "classifier.md").write_text(render_card(card))
+        for key in card["variants"]:
+            (folder / f"classifier_{key}ch.md").write_text(render_variant_card(card, key))
+        print(f"updated {card_path} and the cards")
+    return 0
 
 
 def _eval(args: argparse.Namespace) -> int:
@@ -407,24 +540,34 @@ def _eval(args: argparse.Namespace) -> int:
         print(f"error: {' '.join(args.data)} holds no test-object examples", file=sys.stderr)
         return 1
     results = {}
-    print(f"{'channels':>8} {'accuracy':>9} {'precision':>9} {'recall':>7} {'roc_auc':>8} {'n':>6} {'tp':>5} {'fp':>5} {'tn':>5} {'fn':>5}")
+    by_precision: dict = {}
+    print(f"{'channels':>8} {'inference':>9} {'accuracy':>9} {'precision':>9} {'recall':>7} {'roc_auc':>8} {'n':>6} {'tp':>5} {'fp':>5} {'tn':>5} {'fn':>5}")
     for channels in args.channels:
         path = Path(args.weights) / f"classifier_{channels}ch.pt"
-        classifier = GraspClassifier.load(path, channels=channels)
-        by_category = evaluate_by_category(classifier, data, test_idx)
-        m = by_category.pop("all")
-        m["by_category"] = by_category
-        m["test_objects"] = int(len(np.unique(data["object_index"][test_idx])))
-        m["weights"] = str(path)
-        results[str(channels)] = m
-        print(
-            f"{channels:>8} {_fmt(m['accuracy']):>9} {_fmt(m['precision']):>9} {_fmt(m['recall']):>7} "
-            f"{_fmt(m['roc_auc']):>8} {m['n']:>6} {m['tp']:>5} {m['fp']:>5} {m['tn']:>5} {m['fn']:>5}"
-        )
+        for inference in args.precision:
+            try:
+                classifier = GraspClassifier.load(path, channels=channels, precision=inference)
+            except ValueError as exc:
+                print(f"error: {exc}", file=sys.stderr)
+                return 1
+            by_category = evaluate_by_category(classifier, data, test_idx)
+            m = by_category.pop("all")
+            m["by_category"] = by_category
+            m["test_objects"] = int(len(np.unique(data["object_index"][test_idx])))
+            m["weights"] = str(path)
+            m["inference_precision"] = inference
+            if inference == args.precision[0]:
+                results[str(channels)] = m
+            by_precision.setdefault(str(channels), {})[inference] = m
+            print(
+                f"{channels:>8} {inference:>9} {_fmt(m['accuracy']):>9} {_fmt(m['precision']):>9} {_fmt(m['recall']):>7} "
+                f"{_fmt(m['roc_auc']):>8} {m['n']:>6} {m['tp']:>5} {m['fp']:>5} {m['tn']:>5} {m['fn']:>5}"
+            )
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         Path(args.json).write_text(
-            json.dumps(clean_json({"data": " ".join(args.data), "command": _command_line(args), "variants": results}), indent=2)
+            json.dumps(clean_json({"data": " ".join(args.data), "command": _command_line(args), "variants": results,
+                                   "by_precision": by_precision}), indent=2)
             + "\n"
         )
         print(f"wrote {args.json}")

@@ -6,11 +6,16 @@ probability of the positive class under the two-way softmax.
 
 Weights files are ``torch.save`` of a plain dict: ``{"format": "vpenv-lenet", "version": 1,
 "channels": C, "image_size": S, "mean": float, "std": float, "dtype": "int8"|"float16"|"float32",
-"state_dict": {name: tensor}, "scales": {name: tensor}, "meta": {str: str|int|float}}``, read
+"state_dict": {name: tensor}, "scales": {name: tensor}, "meta": {str: str|int|float},
+"activation_ranges": {layer: [min, max]} (optional, for int8 inference)}``, read
 back with ``torch.load(weights_only=True)`` so no code can run on loading. To keep the shipped
 files at a few MB (fc1 alone is 7200 x 500), weights may be stored in float16, or as int8 with one
 float32 scale per output unit for every weight matrix (biases stay float16); they are restored to
 float32 on loading. Metrics on a card are always measured with the stored (restored) weights.
+
+Inference runs on a frozen copy built by :mod:`vpenv.grasp.inference` in the chosen precision
+(float32, bfloat16 or int8); int8 needs the activation ranges measured on training images
+(:meth:`GraspClassifier.calibrate`), which the weights file keeps.
 """
 
 from __future__ import annotations
@@ -26,14 +31,22 @@ import torch
 from numpy.typing import NDArray
 from torch import nn
 
+from vpenv.grasp.inference import (
+    PRECISION_NAMES,
+    build_inference_net,
+    check_activation_ranges,
+    measure_activation_ranges,
+    to_pixels,
+)
+
 FORMAT_NAME = "vpenv-lenet"
 FORMAT_VERSION = 1
 #: Channel variants for which a default classifier may ship, best first.
 DEFAULT_PREFERENCE = (15, 12, 3)
 #: How a weights file may store its tensors.
 STORAGE_DTYPES = ("int8", "float16", "float32")
-#: Inference precisions.
-PRECISIONS = {"float32": torch.float32, "bfloat16": torch.bfloat16}
+#: Inference precisions (see :mod:`vpenv.grasp.inference`).
+PRECISIONS = PRECISION_NAMES
 
 
 class LeNet(nn.Module):
@@ -78,12 +91,15 @@ class GraspClassifier:
         net: the network (its ``channels``/``image_size`` define the accepted input).
         mean, std: images are fed as ``(uint8 / 255 - mean) / std``.
         device: ``"cpu"`` (default), ``"cuda"``, ``"auto"`` (CUDA when present) or a torch device.
-        batch_size: images per forward pass.
+        batch_size: images per forward pass (64 suits one CPU thread best).
         meta: free-form provenance (training command, seed, metrics) kept with the weights.
-        precision: ``"float32"`` (default) or ``"bfloat16"`` inference (faster on CPUs with
-            AVX512-BF16 and on GPUs; scores differ from float32 by ~1e-2).
+        precision: ``"float32"`` (default), ``"bfloat16"`` (about 2x faster on CPUs with
+            AVX512-BF16 and on GPUs) or ``"int8"`` (CPU only, about 2x faster again; needs
+            ``activation_ranges``). The card gives held-out accuracy for each.
+        activation_ranges: ``{layer: [min, max]}`` for int8 inference (see :meth:`calibrate`).
 
-    Inference runs in channels-last memory layout (same arithmetic, ~2x faster on CPU).
+    Inference runs on a frozen channels-last copy with the input normalisation folded into the
+    first layer (:mod:`vpenv.grasp.inference`).
     """
 
     def __init__(
@@ -92,9 +108,10 @@ class GraspClassifier:
         mean: float = 0.0,
         std: float = 1.0,
         device: str | torch.device | None = "cpu",
-        batch_size: int = 256,
+        batch_size: int = 64,
         meta: dict[str, Any] | None = None,
         precision: str = "float32",
+        activation_ranges: dict[str, list[float]] | None = None,
     ) -> None:
         if precision not in PRECISIONS:
             raise ValueError(f"precision must be one of {tuple(PRECISIONS)}, got {precision!r}")
@@ -110,6 +127,9 @@ class GraspClassifier:
         self.std = float(std)
         self.batch_size = int(batch_size)
         self.meta = dict(meta or {})
+        self.activation_ranges = None if activation_ranges is None else check_activation_ranges(activation_ranges)
+        if precision == "int8":
+            self.inference_net()  # fail now, not at the first batch, if int8 cannot run
 
     @property
     def channels(self) -> int:
@@ -127,16 +147,24 @@ class GraspClassifier:
         return self
 
     def inference_net(self) -> nn.Module:
-        """A frozen copy of the network in channels-last layout and the inference precision.
+        """The frozen inference copy (channels-last, normalisation folded, ``precision``).
 
         Rebuilt by :meth:`refresh` (call it after changing ``net``'s weights in place).
         """
         if self._inference_net is None:
-            import copy
-
-            twin = copy.deepcopy(self.net).eval().to(self.device, PRECISIONS[self.precision])
-            self._inference_net = twin.to(memory_format=torch.channels_last)
+            self._inference_net = build_inference_net(
+                self.net, self.mean, self.std, self.precision, self.device, self.activation_ranges
+            )
         return self._inference_net
+
+    def calibrate(self, images: NDArray | torch.Tensor, batch_size: int = 256) -> dict[str, list[float]]:
+        """Measure and keep the activation ranges int8 inference needs, on ``images`` (raw
+        ``(N, C, S, S)`` pixel values, e.g. a seeded sample of training images)."""
+        self.prepare(images[:1])  # validates the shape
+        batches = (images[start : start + batch_size] for start in range(0, len(images), batch_size))
+        self.activation_ranges = measure_activation_ranges(self.net, self.mean, self.std, batches, self.device)
+        self._inference_net = None
+        return self.activation_ranges
 
     def refresh(self) -> None:
         """Forget the cached inference copy (after training steps or loading weights)."""
@@ -158,13 +186,14 @@ class GraspClassifier:
         if n == 0:
             self.prepare(images)  # still validates the shape
             return np.zeros((0, 2), dtype=np.float32)
+        expected = (self.channels, self.image_size, self.image_size)
+        if len(images.shape) != 4 or tuple(images.shape[1:]) != expected:
+            raise ValueError(f"expected images of shape (N, {expected[0]}, {expected[1]}, {expected[2]}), got {tuple(images.shape)}")
         out = []
         net = self.inference_net()
-        dtype = PRECISIONS[self.precision]
         with torch.inference_mode():
             for start in range(0, n, self.batch_size):
-                batch = self.prepare(images[start : start + self.batch_size])
-                batch = batch.to(dtype).contiguous(memory_format=torch.channels_last)
+                batch = to_pixels(images[start : start + self.batch_size], self.precision, self.device)
                 out.append(net(batch).float().cpu())
         return torch.cat(out).numpy()
 
@@ -206,6 +235,7 @@ class GraspClassifier:
             "state_dict": weights,
             "scales": scales,
             "meta": json.loads(json.dumps(self.meta)),
+            "activation_ranges": None if self.activation_ranges is None else {k: list(v) for k, v in self.activation_ranges.items()},
         }
 
     def save(self, path: str | os.PathLike, dtype: str = "int8") -> Path:
@@ -223,7 +253,7 @@ class GraspClassifier:
         channels: int | None = None,
         image_size: int | None = None,
         device: str | torch.device | None = "cpu",
-        batch_size: int = 256,
+        batch_size: int = 64,
         precision: str = "float32",
     ) -> "GraspClassifier":
         """Build a classifier from the dict :meth:`state` makes, checking every field."""
@@ -282,10 +312,22 @@ class GraspClassifier:
             restored[name] = value
         net.load_state_dict(restored)
         meta = state.get("meta") or {}
+        ranges = state.get("activation_ranges")
+        if ranges is not None:
+            try:
+                ranges = check_activation_ranges(ranges)
+            except ValueError as exc:
+                raise fail(str(exc)) from exc
         try:
-            return cls(net, float(state["mean"]), float(state["std"]), device, batch_size, meta=dict(meta), precision=precision)
+            mean, std = float(state["mean"]), float(state["std"])
+            if not (np.isfinite(mean) and std > 0 and np.isfinite(std)):
+                raise ValueError(f"mean {mean}, std {std}")
         except (TypeError, ValueError) as exc:
             raise fail(f"bad normalisation: {exc}") from exc
+        try:
+            return cls(net, mean, std, device, batch_size, meta=dict(meta), precision=precision, activation_ranges=ranges)
+        except ValueError as exc:
+            raise fail(str(exc)) from exc
 
     @classmethod
     def load(
@@ -294,7 +336,7 @@ class GraspClassifier:
         channels: int | None = None,
         image_size: int | None = None,
         device: str | torch.device | None = "cpu",
-        batch_size: int = 256,
+        batch_size: int = 64,
         precision: str = "float32",
     ) -> "GraspClassifier":
         """Read a weights file with ``torch.load(weights_only=True)``.
@@ -334,7 +376,7 @@ def default_channels() -> int:
 def load_default_classifier(
     channels: int | None = None,
     device: str | torch.device | None = "cpu",
-    batch_size: int = 256,
+    batch_size: int = 64,
     precision: str = "float32",
 ) -> GraspClassifier:
     """The shipped classifier (``vpenv/assets/classifier_{C}ch.pt``); ``channels=None`` = default."""

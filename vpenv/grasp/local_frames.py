@@ -20,6 +20,9 @@ from scipy.spatial import cKDTree
 
 FloatArray = NDArray[np.float64]
 
+# Row and column indices of the upper triangle of a 3x3 matrix: xx, xy, xz, yy, yz, zz.
+_UPPER = np.triu_indices(3)
+
 
 @dataclass
 class LocalFrames:
@@ -50,6 +53,51 @@ def _radius_adjacency(query: FloatArray, points: FloatArray, radius: float, tree
     return adj
 
 
+def _voxel_index(flat: NDArray[np.int64], n_cells: int) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
+    """Rank of each point's voxel among the occupied ones (ascending key) and voxel counts.
+
+    Equal to ``np.unique(flat, return_inverse=True, return_counts=True)[1:]``; a bounded grid
+    (at most a few cells per point) is ranked with a histogram instead of a sort.
+    """
+    if n_cells > 4 * len(flat) + 1024:
+        _, inverse, counts = np.unique(flat, return_inverse=True, return_counts=True)
+        return inverse, counts
+    hist = np.bincount(flat, minlength=n_cells)
+    occupied = hist > 0
+    rank = np.cumsum(occupied) - 1
+    return rank[flat], hist[occupied]
+
+
+def _neighbourhood_moments(
+    points: FloatArray, radius: float, tree: cKDTree | None = None
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Count, mean and covariance of each point's neighbours within ``radius`` (itself included).
+
+    Every unordered pair within ``radius`` is found once (``query_pairs``) and its moments
+    ``(1, p, p p^T)`` are added to both ends with two COO products (no CSR build or index sort);
+    the sums for a point run in the tree's pair order, fixed for a given cloud. Coordinates are
+    taken relative to the cloud centroid, which keeps ``E[p p^T] - mean mean^T`` accurate.
+
+    Returns ``(N,)`` counts, ``(N, 3)`` means and ``(N, 3, 3)`` covariances.
+    """
+    n = len(points)
+    tree = cKDTree(points) if tree is None else tree
+    pairs = tree.query_pairs(radius, output_type="ndarray")
+    centre = points.mean(axis=0)
+    local = points - centre
+    rows, cols = _UPPER
+    moments = np.column_stack([np.ones(n), local, local[:, rows] * local[:, cols]])  # (N, 10)
+    half = sparse.coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(n, n))
+    sums = moments + half @ moments + half.T @ moments
+    count = sums[:, 0]
+    mean = sums[:, 1:4] / count[:, None]
+    second = sums[:, 4:] / count[:, None] - mean[:, rows] * mean[:, cols]
+    cov = np.empty((n, 3, 3))
+    cov[:, rows, cols] = second
+    cov[:, cols, rows] = second
+    return count, mean + centre, cov
+
+
 def voxelize(
     points: ArrayLike, normals: ArrayLike | None, voxel_size: float
 ) -> tuple[FloatArray, FloatArray | None]:
@@ -65,7 +113,7 @@ def voxelize(
     keys -= keys.min(axis=0)
     dims = keys.max(axis=0) + 1
     flat = (keys[:, 0] * dims[1] + keys[:, 1]) * dims[2] + keys[:, 2]
-    _, inverse, counts = np.unique(flat, return_inverse=True, return_counts=True)
+    inverse, counts = _voxel_index(flat, int(dims[0]) * int(dims[1]) * int(dims[2]))
     n_vox = len(counts)
     out = np.empty((n_vox, 3))
     for d in range(3):
@@ -92,11 +140,7 @@ def estimate_normals(
     viewpoint = np.asarray(viewpoint, dtype=np.float64).reshape(3)
     if len(points) == 0:
         return np.zeros((0, 3))
-    adj = _radius_adjacency(points, points, radius, tree)
-    count = np.asarray(adj.sum(axis=1)).ravel()
-    mean = (adj @ points) / count[:, None]
-    outer = (points[:, :, None] * points[:, None, :]).reshape(-1, 9)
-    cov = (adj @ outer).reshape(-1, 3, 3) / count[:, None, None] - mean[:, :, None] * mean[:, None, :]
+    count, _, cov = _neighbourhood_moments(points, radius, tree)
     _, vecs = np.linalg.eigh(cov)
     normals = vecs[:, :, 0]
     to_view = viewpoint - points

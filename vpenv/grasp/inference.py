@@ -1,0 +1,184 @@
+"""Fast inference copies of a trained LeNet: float32, bfloat16 and int8 (CPU).
+
+Every copy takes raw pixel values (``0..255``, the grasp images' uint8 values) in channels-last
+layout: the input normalisation ``(x / 255 - mean) / std`` is folded into the first
+convolution's weights and bias (:func:`fold_normalisation`), so no normalised copy of the
+batch is ever made. The copies are frozen; the training network is left untouched.
+
+* ``float32``: the same arithmetic as the training network up to float rounding (scores agree
+  to ~1e-4).
+* ``bfloat16``: weights and activations in bfloat16 (AVX512-BF16 CPUs and GPUs run it about 2x
+  faster than float32; scores differ by ~1e-1 on large scores).
+* ``int8``: the convolutions and the first fully connected layer in int8 (torch's quantized CPU
+  kernels, per-output-channel weight scales, one scale per activation). The input needs no
+  calibration (pixel values are integers, scale 1); the activation scales come from the
+  ``activation_ranges`` measured on training images (:func:`measure_activation_ranges`) and
+  stored in the weights file. The last layer (500 -> 2) runs in float32 so scores are not
+  clipped to a calibrated range. About 2x faster than bfloat16 on CPUs with VNNI.
+"""
+
+from __future__ import annotations
+
+import copy
+import warnings
+from collections.abc import Iterable, Mapping
+
+import numpy as np
+import torch
+from torch import nn
+
+#: Inference precisions, and the layers whose output range the int8 copy needs.
+PRECISION_NAMES = ("float32", "bfloat16", "int8")
+FLOAT_DTYPES = {"float32": torch.float32, "bfloat16": torch.bfloat16}
+CALIBRATED_LAYERS = ("conv1", "conv2", "fc1")
+
+
+def fold_normalisation(net: nn.Module, mean: float, std: float) -> nn.Module:
+    """A float32 copy of ``net`` whose ``conv1`` takes raw pixels ``0..255`` instead of
+    ``(x / 255 - mean) / std`` (``w' = w / (255 std)``, ``b' = b - (mean / std) sum(w)``)."""
+    folded = copy.deepcopy(net).float().eval()
+    with torch.no_grad():
+        weight = folded.conv1.weight
+        folded.conv1.bias -= (mean / std) * weight.sum(dim=(1, 2, 3))
+        weight /= 255.0 * std
+    return folded
+
+
+def _layer_outputs(net: nn.Module, x: torch.Tensor) -> dict[str, torch.Tensor]:
+    """Outputs of the calibrated layers of a LeNet (conv outputs before pooling, fc1 after ReLU)."""
+    conv1 = net.conv1(x)
+    conv2 = net.conv2(nn.functional.max_pool2d(conv1, 2))
+    fc1 = torch.relu(net.fc1(torch.flatten(nn.functional.max_pool2d(conv2, 2), 1)))
+    return {"conv1": conv1, "conv2": conv2, "fc1": fc1}
+
+
+def measure_activation_ranges(
+    net: nn.Module,
+    mean: float,
+    std: float,
+    batches: Iterable[np.ndarray | torch.Tensor],
+    device: torch.device = torch.device("cpu"),
+) -> dict[str, list[float]]:
+    """``{layer: [min, max]}`` of the calibrated layers' outputs over ``batches`` of raw images.
+
+    Ranges always include 0 (the quantised zero point must be representable).
+    """
+    folded = fold_normalisation(net, mean, std)
+    lo = {name: 0.0 for name in CALIBRATED_LAYERS}
+    hi = {name: 0.0 for name in CALIBRATED_LAYERS}
+    seen = 0
+    with torch.inference_mode():
+        for batch in batches:
+            x = torch.as_tensor(batch).to(device).float()
+            if len(x) == 0:
+                continue
+            seen += len(x)
+            for name, value in _layer_outputs(folded, x).items():
+                low, high = torch.aminmax(value)
+                lo[name] = min(lo[name], float(low))
+                hi[name] = max(hi[name], float(high))
+    if seen == 0:
+        raise ValueError("no calibration images")
+    return {name: [lo[name], hi[name]] for name in CALIBRATED_LAYERS}
+
+
+def check_activation_ranges(ranges: object) -> dict[str, list[float]]:
+    """Validate ``{layer: [lo, hi]}`` (finite, ``lo <= 0 < hi``); returns a clean copy."""
+    if not isinstance(ranges, Mapping):
+        raise ValueError(f"activation_ranges must be a dict, got {type(ranges).__name__}")
+    clean: dict[str, list[float]] = {}
+    for name in CALIBRATED_LAYERS:
+        value = ranges.get(name)
+        if not isinstance(value, (list, tuple)) or len(value) != 2:
+            raise ValueError(f"activation_ranges[{name!r}] must be [min, max], got {value!r}")
+        lo, hi = (float(v) for v in value)
+        if not (np.isfinite(lo) and np.isfinite(hi) and lo <= 0.0 < hi):
+            raise ValueError(f"activation_ranges[{name!r}] must be finite with min <= 0 < max, got {value!r}")
+        clean[name] = [lo, hi]
+    return clean
+
+
+def _output_quantisation(lo: float, hi: float) -> tuple[float, int]:
+    """quint8 scale and zero point covering ``[lo, hi]`` (``lo <= 0 < hi``)."""
+    scale = (hi - lo) / 255.0
+    return scale, int(min(255, max(0, round(-lo / scale))))
+
+
+def _per_channel_qint8(weight: torch.Tensor) -> torch.Tensor:
+    """Symmetric int8 weights with one scale per output channel (exact for vpenv's int8 files)."""
+    flat = weight.detach().reshape(len(weight), -1)
+    scales = (flat.abs().amax(dim=1) / 127.0).clamp_min(1e-12).double()
+    zeros = torch.zeros(len(weight), dtype=torch.long)
+    return torch.quantize_per_channel(weight.detach().float(), scales, zeros, 0, torch.qint8)
+
+
+class QuantizedLeNet(nn.Module):
+    """int8 LeNet for CPU inference: quantized conv1, conv2, fc1; float fc2.
+
+    Input: a channels-last ``(N, C, S, S)`` uint8 tensor of raw pixel values.
+    """
+
+    def __init__(self, folded: nn.Module, ranges: Mapping[str, list[float]]) -> None:
+        super().__init__()
+        from torch.ao.nn import quantized as nnq
+
+        ranges = check_activation_ranges(ranges)
+        with warnings.catch_warnings():  # torch.ao's notice that eager quantization moves to torchao
+            warnings.simplefilter("ignore")
+            self.conv1 = self._conv(nnq, folded.conv1, ranges["conv1"])
+            self.conv2 = self._conv(nnq, folded.conv2, ranges["conv2"])
+            self.fc1 = nnq.Linear(folded.fc1.in_features, folded.fc1.out_features)
+            self.fc1.set_weight_bias(_per_channel_qint8(folded.fc1.weight), folded.fc1.bias.detach().float())
+            self.fc1.scale, self.fc1.zero_point = _output_quantisation(*ranges["fc1"])
+        self.fc2 = copy.deepcopy(folded.fc2).float().eval()
+
+    @staticmethod
+    def _conv(nnq, conv: nn.Conv2d, value_range: list[float]):
+        q = nnq.Conv2d(conv.in_channels, conv.out_channels, conv.kernel_size)
+        q.set_weight_bias(_per_channel_qint8(conv.weight), conv.bias.detach().float())
+        q.scale, q.zero_point = _output_quantisation(*value_range)
+        return q
+
+    def forward(self, pixels: torch.Tensor) -> torch.Tensor:
+        if pixels.dtype != torch.uint8:
+            raise TypeError(f"QuantizedLeNet takes uint8 pixels, got {pixels.dtype}")
+        x = torch._make_per_tensor_quantized_tensor(pixels, 1.0, 0)  # exact: pixels are integers
+        x = nn.functional.max_pool2d(self.conv1(x), 2)
+        x = nn.functional.max_pool2d(self.conv2(x), 2)
+        x = torch.relu(self.fc1(x.reshape(len(x), -1)))
+        return self.fc2(x.dequantize())
+
+
+def build_inference_net(
+    net: nn.Module,
+    mean: float,
+    std: float,
+    precision: str,
+    device: torch.device,
+    activation_ranges: Mapping[str, list[float]] | None = None,
+) -> nn.Module:
+    """A frozen inference copy of ``net`` for ``precision`` (see module docstring)."""
+    if precision not in PRECISION_NAMES:
+        raise ValueError(f"precision must be one of {PRECISION_NAMES}, got {precision!r}")
+    if precision == "int8" and device.type != "cpu":
+        raise ValueError(f"int8 inference runs on CPU only, not {device}")
+    folded = fold_normalisation(net, mean, std)
+    if precision == "int8":
+        if activation_ranges is None:
+            raise ValueError(
+                "int8 inference needs the activation ranges of the network (weights file field "
+                "'activation_ranges'; add them with `vpenv detector calibrate`)"
+            )
+        return QuantizedLeNet(folded.cpu(), activation_ranges).eval()
+    return folded.to(device, FLOAT_DTYPES[precision]).to(memory_format=torch.channels_last).eval()
+
+
+def to_pixels(images: np.ndarray | torch.Tensor, precision: str, device: torch.device) -> torch.Tensor:
+    """A batch of raw pixel values as the inference copy takes it: channels-last, on ``device``,
+    uint8 for int8 (values are rounded and clipped only if a float batch is given), else float."""
+    tensor = torch.as_tensor(images)
+    if precision == "int8":
+        if tensor.dtype != torch.uint8:
+            tensor = tensor.float().round().clamp(0, 255).to(torch.uint8)
+        return tensor.contiguous(memory_format=torch.channels_last)
+    return tensor.to(device, non_blocking=True).to(FLOAT_DTYPES[precision]).contiguous(memory_format=torch.channels_last)
