@@ -172,3 +172,14 @@ def test_table_height_drops_exactly_the_hands_the_ground_truth_puts_in_the_table
     assert np.all(lowest_hand_height(tabled.candidates.poses, HandGeometry()) >= 0.0)
     with pytest.raises(ValueError, match="table_height"):
         GraspDetector(sampler, table_height=float("nan"))
+
+
+def test_default_detector_in_int8_scores_the_same_candidates_as_float32():
+    cloud = _box_view()
+    kwargs = dict(centre=np.array([0.03, 0.0, 0.09]), radius=0.08)
+    ref = GraspDetector.default(channels=15, num_samples=40).detect(cloud, np.random.default_rng(0), **kwargs)
+    fast = GraspDetector.default(channels=15, precision="int8", num_samples=40).detect(cloud, np.random.default_rng(0), **kwargs)
+    assert fast.num_found == ref.num_found > 0
+    np.testing.assert_array_equal(fast.candidates.poses, ref.candidates.poses)
+    assert np.corrcoef(fast.candidates.scores, ref.candidates.scores)[0, 1] > 0.99
+    assert np.mean(fast.positives == ref.positives) > 0.95

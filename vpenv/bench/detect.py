@@ -26,7 +26,9 @@ ratio to each render are reported.
 
 ``--cloud FILE.pcd --camera X,Y,Z``: run the detector alone on an ASCII PCD (fields x y z) at
 100 and 500 samples on one thread, and print the figures beside GPD's reference timings for
-``box_view.pcd`` (``shared/bench/README.md``).
+``box_view.pcd`` (``shared/bench/README.md``). Every classifier precision in ``--precisions``
+(float32, bfloat16, int8) is measured in the same run, interleaved repeat by repeat, so their
+ratios are comparable on a noisy machine; every precision scores the same candidates.
 """
 
 from __future__ import annotations
@@ -59,7 +61,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--roi-radius", type=float, default=0.08, help="workspace ball, m (default: 0.08)")
     parser.add_argument("--channels", type=int, default=None, choices=[15, 12, 3], help="classifier variant (default: the shipped default)")
     parser.add_argument("--weights", default=None, help="classifier weights file (default: the shipped default)")
-    parser.add_argument("--precision", default="float32", choices=["float32", "bfloat16"], help="classifier inference precision (default: float32)")
+    parser.add_argument("--precision", default="float32", choices=["float32", "bfloat16", "int8"], help="classifier inference precision (scene mode; default: float32)")
+    parser.add_argument("--precisions", default="float32,bfloat16,int8", help="precisions measured side by side (--cloud mode; default: float32,bfloat16,int8)")
     parser.add_argument("--threads", type=int, default=1, help="torch threads (default: 1)")
     parser.add_argument("--device", default="cpu", help="classifier device: cpu, cuda or auto (default: cpu)")
     parser.add_argument("--seed", type=int, default=0)
@@ -100,12 +103,13 @@ def _median(values: list[float]) -> float:
     return float(statistics.median(values)) if values else float("nan")
 
 
-def _classifier(args: argparse.Namespace):
+def _classifier(args: argparse.Namespace, precision: str | None = None):
     from vpenv.grasp.classifier import GraspClassifier, load_default_classifier
 
+    precision = args.precision if precision is None else precision
     if args.weights:
-        return GraspClassifier.load(args.weights, channels=args.channels, device=args.device, precision=args.precision)
-    return load_default_classifier(args.channels, device=args.device, precision=args.precision)
+        return GraspClassifier.load(args.weights, channels=args.channels, device=args.device, precision=precision)
+    return load_default_classifier(args.channels, device=args.device, precision=precision)
 
 
 def _box_scene_figures(args: argparse.Namespace) -> dict:
@@ -256,28 +260,43 @@ def _cloud_figures(args: argparse.Namespace) -> dict:
         raise ValueError(f"--camera must be X,Y,Z, got {args.camera!r}")
     points = read_pcd(args.cloud)
     cloud = PointCloud(points, None, camera)
-    classifier = _classifier(args)
-    out: dict = {"cloud": str(args.cloud), "points": len(points), "camera": camera.tolist(), "classifier_channels": classifier.channels, "runs": {}}
+    precisions = [p.strip() for p in args.precisions.split(",") if p.strip()]
+    classifiers = {p: _classifier(args, p) for p in precisions}
+    channels = next(iter(classifiers.values())).channels
+    out: dict = {"cloud": str(args.cloud), "points": len(points), "camera": camera.tolist(), "classifier_channels": channels,
+                 "precisions": precisions, "runs": {}}
     for samples in [int(s) for s in args.cloud_samples.split(",")]:
-        detector = GraspDetector(CandidateSampler(params=SamplerParams(num_samples=samples)), classifier)
-        detector.detect(cloud, np.random.default_rng(args.seed))  # warm-up
-        runs = [detector.detect(cloud, np.random.default_rng([args.seed, r])) for r in range(args.repeats)]
-        timing = {stage: _median([d.timings[stage] for d in runs]) for stage in runs[0].timings}
-        hand_search = timing["preprocess"] + timing["sampling"]
+        sampler = CandidateSampler(params=SamplerParams(num_samples=samples))
+        detectors = {p: GraspDetector(sampler, c) for p, c in classifiers.items()}
+        runs: dict[str, list] = {p: [] for p in precisions}
+        for r in range(args.repeats + 1):  # round 0 warms up; precisions interleaved per round
+            for p, detector in detectors.items():
+                det = detector.detect(cloud, np.random.default_rng([args.seed, r]))
+                if r > 0:
+                    runs[p].append(det)
         ref = GPD_REFERENCE.get(samples)
-        row = {
-            "timings_ms": timing,
-            "hand_search_s": hand_search / 1e3,
-            "full_detection_s": timing["total"] / 1e3,
-            "candidates_found": _median([d.num_found for d in runs]),
-            "hypotheses": samples * 8,
-            "positives": _median([d.num_positives for d in runs]),
-        }
-        if ref:
-            row["gpd_reference"] = ref
-            row["hand_search_speedup_vs_gpd"] = ref["hand_search_s"] / row["hand_search_s"]
-            row["full_detection_speedup_vs_gpd"] = ref["full_detection_s"] / row["full_detection_s"]
-        out["runs"][str(samples)] = row
+        rows = {}
+        for p in precisions:
+            timing = {stage: _median([d.timings[stage] for d in runs[p]]) for stage in runs[p][0].timings}
+            hand_search = timing["preprocess"] + timing["sampling"]
+            row = {
+                "timings_ms": timing,
+                "hand_search_s": hand_search / 1e3,
+                "full_detection_s": timing["total"] / 1e3,
+                "candidates_found": _median([d.num_found for d in runs[p]]),
+                "hypotheses": samples * 8,
+                "positives": _median([d.num_positives for d in runs[p]]),
+            }
+            if ref:
+                row["gpd_reference"] = ref
+                row["hand_search_speedup_vs_gpd"] = ref["hand_search_s"] / row["hand_search_s"]
+                row["full_detection_speedup_vs_gpd"] = ref["full_detection_s"] / row["full_detection_s"]
+            rows[p] = row
+        base = runs[precisions[0]]
+        for p in precisions[1:]:  # same candidates; how often the precision changes a decision
+            flips = sum(int(np.sum((a.candidates.scores > 0) != (b.candidates.scores > 0))) for a, b in zip(base, runs[p]))
+            rows[p][f"decisions_changed_vs_{precisions[0]}"] = flips / max(1, sum(len(a.candidates) for a in base))
+        out["runs"][str(samples)] = rows
     return out
 
 
@@ -289,16 +308,18 @@ def run(args: argparse.Namespace) -> int:
     if args.cloud:
         results["cloud_mode"] = _cloud_figures(args)
         c = results["cloud_mode"]
-        print(f"cloud {c['cloud']}: {c['points']} points, {c['classifier_channels']}-channel classifier ({args.precision}), {args.threads} thread(s)")
-        print(f"{'samples':>7} {'candidates':>10} {'hand search s':>13} {'GPD':>6} {'full s':>7} {'GPD':>6} {'x faster (search/full)':>22}")
-        for samples, row in c["runs"].items():
-            ref = row.get("gpd_reference", {})
-            print(
-                f"{samples:>7} {row['candidates_found']:>10.0f} {row['hand_search_s']:>13.3f} {ref.get('hand_search_s', float('nan')):>6.2f} "
-                f"{row['full_detection_s']:>7.3f} {ref.get('full_detection_s', float('nan')):>6.1f} "
-                f"{row.get('hand_search_speedup_vs_gpd', float('nan')):>10.1f} / {row.get('full_detection_speedup_vs_gpd', float('nan')):.1f}"
-            )
-            print("         stages ms: " + ", ".join(f"{k} {v:.1f}" for k, v in row["timings_ms"].items()))
+        print(f"cloud {c['cloud']}: {c['points']} points, {c['classifier_channels']}-channel classifier, {args.threads} thread(s), "
+              f"median of {args.repeats} runs")
+        print(f"{'samples':>7} {'precision':>9} {'candidates':>10} {'hand search s':>13} {'GPD':>6} {'full s':>7} {'GPD':>6} {'x faster (search/full)':>22}")
+        for samples, rows in c["runs"].items():
+            for precision, row in rows.items():
+                ref = row.get("gpd_reference", {})
+                print(
+                    f"{samples:>7} {precision:>9} {row['candidates_found']:>10.0f} {row['hand_search_s']:>13.3f} {ref.get('hand_search_s', float('nan')):>6.2f} "
+                    f"{row['full_detection_s']:>7.3f} {ref.get('full_detection_s', float('nan')):>6.1f} "
+                    f"{row.get('hand_search_speedup_vs_gpd', float('nan')):>10.1f} / {row.get('full_detection_speedup_vs_gpd', float('nan')):.1f}"
+                )
+                print("                   stages ms: " + ", ".join(f"{k} {v:.1f}" for k, v in row["timings_ms"].items() if k not in ("keep", "ground_truth")))
     else:
         results["scene_mode"] = _box_scene_figures(args)
         s = results["scene_mode"]

@@ -134,12 +134,15 @@ class GraspDetector:
         self.palm_thickness = float(palm_thickness)
 
     @classmethod
-    def default(cls, channels: int | None = None, device: str = "cpu", **sampler_params) -> "GraspDetector":
-        """Detector with the default hand, sampler settings (overridable) and shipped weights."""
+    def default(
+        cls, channels: int | None = None, device: str = "cpu", precision: str = "float32", **sampler_params
+    ) -> "GraspDetector":
+        """Detector with the default hand, sampler settings (overridable) and shipped weights,
+        classifying in ``precision`` (float32, bfloat16 or int8; see the classifier card)."""
         from vpenv.grasp.classifier import load_default_classifier
         from vpenv.grasp.sampler import SamplerParams
 
-        classifier = load_default_classifier(channels, device=device)
+        classifier = load_default_classifier(channels, device=device, precision=precision)
         return cls(CandidateSampler(params=SamplerParams(**sampler_params)), classifier)
 
     def detect(
