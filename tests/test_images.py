@@ -1,6 +1,7 @@
 import numpy as np
 import pytest
 
+from vpenv.grasp import images as images_module
 from vpenv.grasp.grasps import GraspSet
 from vpenv.grasp.images import CHANNEL_INDEX, ImageParams, grasp_images, mirror_grasp_images, select_channels
 from vpenv.pointcloud import PointCloud
@@ -165,3 +166,85 @@ def test_mirror_refuses_variants_it_cannot_mirror_exactly():
         mirror_grasp_images(np.zeros((1, 15, 60, 60), np.uint8), 15)
     with pytest.raises(ValueError, match="expected 3-channel"):
         mirror_grasp_images(np.zeros((1, 15, 60, 60), np.uint8), 3)
+
+
+# --- helpers of the vectorised implementation -------------------------------------------------
+
+
+def _naive_dilation(images):
+    padded = np.pad(images, [(0, 0)] * (images.ndim - 2) + [(1, 1), (1, 1)])
+    h, w = images.shape[-2:]
+    shifted = [padded[..., r : r + h, c : c + w] for r in range(3) for c in range(3)]
+    return np.max(shifted, axis=0)
+
+
+def test_dilation_equals_naive_3x3_maximum_also_on_a_view():
+    rng = np.random.default_rng(0)
+    images = (rng.integers(0, 256, (3, 15, 9, 9)) * (rng.random((3, 15, 9, 9)) < 0.2)).astype(np.uint8)
+    whole = images.copy()
+    images_module._dilate_in_place(whole)
+    np.testing.assert_array_equal(whole, _naive_dilation(images))
+    # A view of some channels (as for the non-occlusion channels) is dilated in place, the
+    # other channels are left alone.
+    partial = images.copy()
+    images_module._dilate_in_place(partial.reshape(3, 3, 5, 9, 9)[:, :, :4])
+    expected = images.copy().reshape(3, 3, 5, 9, 9)
+    expected[:, :, :4] = _naive_dilation(expected[:, :, :4])
+    np.testing.assert_array_equal(partial, expected.reshape(images.shape))
+
+
+@pytest.mark.parametrize("size", [60, 62, 20, 7, 4])
+def test_upsample_dilated_equals_upsampling_then_dilating(size):
+    rng = np.random.default_rng(size)
+    cells = max(2, int(np.ceil(size / images_module.OCCLUSION_CELL_PIXELS)))
+    grid = rng.integers(0, 256, (4, cells, cells)).astype(np.uint8)
+    rows = np.minimum((np.arange(size) * cells) // size, cells - 1)
+    expected = _naive_dilation(grid[:, rows][:, :, rows])
+    out = np.zeros((4, size, size), dtype=np.uint8)
+    images_module._upsample_dilated(grid, out)
+    np.testing.assert_array_equal(out, expected)
+
+
+def test_occupied_cells_are_the_unique_keys_in_grasp_order():
+    rng = np.random.default_rng(1)
+    owner = np.sort(rng.integers(0, 5, 400))
+    key = owner * 100 + rng.integers(0, 100, 400)  # keys sorted by owner, not within it
+    lookup = np.full(500, -7, dtype=np.intp)
+    cells, inverse, counts = images_module._occupied_cells(key, lookup)
+    unique, unique_counts = np.unique(key, return_counts=True)
+    np.testing.assert_array_equal(cells[inverse], key)
+    np.testing.assert_array_equal(np.sort(cells), unique)
+    np.testing.assert_array_equal(counts, unique_counts[np.searchsorted(unique, cells)])
+    assert np.all(np.diff(cells // 100) >= 0)
+
+
+def test_hand_frame_and_normals_match_the_dense_transform_bit_for_bit():
+    # The images are pinned to the dense batched matmul (BLAS) and einsum the classifier's
+    # training images were made with; a pixel boundary decides on the last bit.
+    rng = np.random.default_rng(2)
+    points = rng.normal(0.0, 0.05, (300, 3))
+    normals = rng.normal(size=(300, 3))
+    rot = np.linalg.qr(rng.normal(size=(6, 3, 3)))[0]
+    pos = rng.normal(0.0, 0.05, (6, 3))
+    grasp_index = np.repeat(np.arange(6), [0, 1, 2, 57, 120, 300])
+    point_index = np.concatenate([np.sort(rng.choice(300, k, replace=False)) for k in [0, 1, 2, 57, 120, 300]])
+    local = images_module._hand_frame(np.ascontiguousarray(points.T), rot, pos, grasp_index, point_index)
+    dense = np.matmul(points[None] - pos[:, None, :], rot)
+    np.testing.assert_array_equal(local.T, dense[grasp_index, point_index])
+    local_normals = images_module._local_normals(rot, np.ascontiguousarray(normals.T), grasp_index, point_index)
+    expected = np.abs(np.einsum("kji,kj->ki", rot[grasp_index], normals[point_index]))
+    np.testing.assert_array_equal(np.stack(local_normals, axis=1), expected)
+
+
+def test_images_do_not_depend_on_the_chunk_size():
+    rng = np.random.default_rng(4)
+    cloud = _plane_cloud()
+    poses = np.tile(np.eye(4), (9, 1, 1))
+    poses[:, :3, :3] = np.linalg.qr(rng.normal(size=(9, 3, 3)))[0]
+    poses[:, :3, :3] *= np.linalg.det(poses[:, :3, :3])[:, None, None]  # proper rotations
+    poses[:, :3, 3] = rng.uniform(-0.02, 0.02, (9, 3))
+    grasps = GraspSet(poses, np.zeros(9))
+    reference = grasp_images(cloud, grasps, ImageParams(channels=15))
+    assert reference.any()
+    for chunk_size in (1, 4, 100):
+        np.testing.assert_array_equal(grasp_images(cloud, grasps, ImageParams(channels=15), chunk_size=chunk_size), reference)

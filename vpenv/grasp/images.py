@@ -27,6 +27,7 @@ which the 3x3 dilation closes), so the channel has the 3x3-pixel texture of GPD'
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -163,122 +164,250 @@ def grasp_images(
     if not np.all(np.isfinite(grasps.poses)):
         raise ValueError("grasp_images: the grasps hold non-finite poses")
 
-    points = cloud.points
-    normals = cloud.normals
-    tree = cKDTree(points)
+    tree = cKDTree(cloud.points)
+    # Coordinates as contiguous rows (3, N): the per-pair work below gathers 1-D arrays.
+    points = np.ascontiguousarray(cloud.points.T)
+    normals = np.ascontiguousarray(cloud.normals.T)
     occlusion = _RangeBuffer(cloud, params.shadow_length) if params.channels == 15 else None
     rot = grasps.poses[:, :3, :3]
     pos = grasps.poses[:, :3, 3]
     centres = pos + rot[:, :, 0] * (params.depth / 2.0)
-    neighbours = tree.query_ball_point(centres, params.bounding_radius + 1e-9, return_sorted=False)
+    radius = params.bounding_radius + 1e-9
+    lookup = np.empty(min(chunk_size, n_grasps) * size * size, dtype=np.intp)  # scratch, reused per chunk
 
     for start in range(0, n_grasps, chunk_size):
         stop = min(start + chunk_size, n_grasps)
-        out[start:stop] = _chunk_images(
-            points, normals, rot[start:stop], pos[start:stop], neighbours[start:stop], params, occlusion
+        grasp_index, point_index = _neighbour_pairs(tree, centres[start:stop], radius)
+        if len(grasp_index) == 0:
+            continue  # no point near any grasp of the chunk: all-zero images (occlusion too)
+        _chunk_images(
+            out[start:stop],
+            points,
+            normals,
+            rot[start:stop],
+            pos[start:stop],
+            grasp_index,
+            point_index,
+            params,
+            occlusion,
+            lookup,
         )
     return out
 
 
+def _neighbour_pairs(tree: cKDTree, centres: NDArray, radius: float) -> tuple[NDArray, NDArray]:
+    """Index pairs ``(grasp, point)`` of the points within ``radius`` of each centre.
+
+    Sorted by grasp, then by point: the per-cell sums below then add each grasp's points in
+    ascending point order, so the channel means do not depend on the tree's traversal order.
+    """
+    near = cKDTree(centres).sparse_distance_matrix(tree, radius, output_type="ndarray")
+    mask = np.zeros(len(centres) * tree.n, dtype=bool)
+    mask[near["i"] * tree.n + near["j"]] = True
+    pairs = np.flatnonzero(mask)
+    grasp_index = pairs // tree.n
+    return grasp_index, pairs - grasp_index * tree.n
+
+
+def _hand_frame(points: NDArray, rot: NDArray, pos: NDArray, grasp_index: NDArray, point_index: NDArray) -> NDArray:
+    """Hand-frame coordinates ``R^T (p - t)`` of the pairs (sorted by grasp), float64 rows ``(3, K)``.
+
+    ``points`` are coordinate rows ``(3, N)``. One ``(3, 3) @ (3, k)`` BLAS matmul per grasp:
+    the same fused multiply-adds per coordinate as a dense batched ``(p - t) @ R`` of all
+    points, so the coordinates (and the pixels they fall in) are bit-identical to it; an
+    elementwise or einsum product rounds differently.
+    """
+    offsets = np.empty((3, len(grasp_index)))
+    for axis in range(3):
+        np.take(points[axis], point_index, out=offsets[axis])
+        offsets[axis] -= pos[:, axis].take(grasp_index)
+    local = np.empty_like(offsets)
+    bounds = np.searchsorted(grasp_index, np.arange(len(rot) + 1))
+    for g in np.flatnonzero(np.diff(bounds)):
+        lo, hi = bounds[g], bounds[g + 1]
+        np.matmul(rot[g].T, offsets[:, lo:hi], out=local[:, lo:hi])
+    return local
+
+
 def _chunk_images(
+    result: NDArray[np.uint8],
     points: NDArray,
     normals: NDArray,
     rot: NDArray,
     pos: NDArray,
-    neighbours: NDArray,
+    grasp_index: NDArray,
+    point_index: NDArray,
     params: ImageParams,
     occlusion: "_RangeBuffer | None",
-) -> NDArray[np.uint8]:
+    lookup: NDArray,
+) -> None:
+    """Fill ``result`` (zeros, ``(n, channels, size, size)``) with the images of one chunk.
+
+    ``points`` and ``normals`` are coordinate rows ``(3, N)``; ``(grasp_index, point_index)``
+    are the chunk's neighbour pairs, sorted by grasp then point. ``lookup`` is scratch space
+    of at least ``n * size * size`` integers.
+    """
     n = len(rot)
     size = params.size
-    counts = np.fromiter((len(nb) for nb in neighbours), dtype=np.int64, count=n)
-    result = np.zeros((n, params.channels, size, size), dtype=np.uint8)
-    if counts.sum() == 0:
-        return result
-    # The chunk's grasps are transformed against the union of their neighbourhoods at once
-    # (dense batched matmul); candidates come grouped by sample, so the union stays small.
-    union = np.unique(np.concatenate([np.asarray(nb, dtype=np.int64) for nb in neighbours]))
-    sub_points = points[union]
-    local = np.matmul(sub_points[None] - pos[:, None, :], rot)  # R^T (p - t), float64
-    x, y, z = local[..., 0], local[..., 1], local[..., 2]
+    local = _hand_frame(points, rot, pos, grasp_index, point_index)
+    x, y, z = local
     half_od = params.outer_diameter / 2.0
     inside = (x > 0.0) & (x < params.depth) & (y > -half_od) & (y < half_od) & (z > -params.height) & (z < params.height)
-    grasp_index, sub_index = np.nonzero(inside)
-    unit = _to_unit(local[grasp_index, sub_index], params)
-    # Guard against rounding at the faces: GPD's strict bounds, expressed in unit coordinates.
-    unit = np.clip(unit, 0.0, np.nextafter(1.0, 0.0))
-    point_index = union[sub_index]
-    local_normals = np.abs(np.einsum("kji,kj->ki", rot[grasp_index], normals[point_index]))
-
-    projections = 1 if params.channels == 3 else 3
-    flat_result = result.reshape(n, params.channels, size * size)
-    for proj in range(projections):
-        rows, cols, depth = _project(unit, proj, size)
-        key = (grasp_index * size + rows) * size + cols
-        cells, inverse, counts_per_cell = np.unique(key, return_inverse=True, return_counts=True)
-        owner = cells // (size * size)
-        pixel = cells % (size * size)
-        normal_means = np.stack(
-            [np.bincount(inverse, weights=local_normals[:, k], minlength=len(cells)) for k in range(3)], axis=1
-        ) / counts_per_cell[:, None]
-        base = proj * (5 if params.channels == 15 else 4)
-        _scatter(flat_result, owner, pixel, normal_means, base, n)
-        if params.channels == 3:
-            break
-        mean_depth = np.bincount(inverse, weights=depth, minlength=len(cells)) / counts_per_cell
-        _scatter(flat_result, owner, pixel, (1.0 - mean_depth)[:, None], base + 3, n)
-    if occlusion is not None:
+    keep = np.flatnonzero(inside)
+    if len(keep) > 0:
+        _point_channels(
+            result, local.take(keep, axis=1), normals, rot, grasp_index.take(keep), point_index.take(keep), params, lookup
+        )
+    if occlusion is None:
+        _dilate_in_place(result)
+    else:
+        _dilate_in_place(result.reshape(n, 3, 5, size, size)[:, :, :4])  # all but the occlusion channels
         _occlusion_channels(result, rot, pos, params, occlusion)
-    _dilate_in_place(result)
-    return result
 
 
-def _scatter(
-    flat_result: NDArray[np.uint8], owner: NDArray, pixel: NDArray, values: NDArray, channel: int, n: int
+def _point_channels(
+    result: NDArray[np.uint8],
+    local: NDArray,
+    normals: NDArray,
+    rot: NDArray,
+    grasp_index: NDArray,
+    point_index: NDArray,
+    params: ImageParams,
+    lookup: NDArray,
 ) -> None:
-    """Write per-cell values ``(K, m)`` into channels ``channel..channel+m``, scaled per grasp.
+    """Write the normal and depth channels of the points inside the volumes (undilated).
 
-    Each grasp's channel group is divided by its maximum and mapped to 0..255 (GPD's min-max
-    normalisation, with the minimum taken as 0: every grasp image has empty pixels, value 0).
+    ``local`` are the points' hand-frame coordinate rows ``(3, K)``, ``(grasp_index,
+    point_index)`` their pairs (sorted by grasp then point, so each cell sums its points in
+    ascending point order).
     """
-    if len(owner) == 0:
-        return
-    peak = np.zeros(n)
-    np.maximum.at(peak, owner, values.max(axis=1))
-    scale = np.where(peak > 0, 255.0 / np.where(peak > 0, peak, 1.0), 0.0)[owner]
-    scaled = np.rint(values * scale[:, None]).astype(np.uint8)
-    for k in range(values.shape[1]):
-        flat_result[owner, channel + k, pixel] = scaled[:, k]
+    n = len(rot)
+    size = params.size
+    unit = _to_unit(local, params)
+    local_normals = _local_normals(rot, normals, grasp_index, point_index)
+    cell = np.minimum(np.floor(unit * size).astype(np.int64), size - 1)  # (3, K) pixel of x, y, z
+
+    flat_result = result.reshape(-1)
+    channel_stride = size * size
+    image_stride = params.channels * channel_stride
+    with_depth = params.channels != 3
+    groups = ((0, 3), (3, 4)) if with_depth else ((0, 3),)  # channel groups normalised together
+    channel_offsets = np.arange(4 if with_depth else 3)[:, None] * channel_stride
+    for proj in range(3 if with_depth else 1):
+        rows, cols, depth_axis = _PROJECTION_AXES[proj]
+        key = (grasp_index * size + (size - 1 - cell[rows])) * size + cell[cols]
+        cells, inverse, counts = _occupied_cells(key, lookup)
+        # Mean per occupied cell: |n_x|, |n_y|, |n_z| and the depth (near is bright).
+        values = np.empty((len(channel_offsets), len(cells)))
+        weights = local_normals + [unit[depth_axis]] if with_depth else local_normals
+        for k, w in enumerate(weights):
+            values[k] = np.bincount(inverse, weights=w, minlength=len(cells))
+        values /= counts
+        if with_depth:
+            np.subtract(1.0, values[3], out=values[3])
+        owner = cells // channel_stride
+        base = proj * (5 if params.channels == 15 else 4)
+        # Flat index of each occupied cell's pixel in the projection's first channel.
+        target = owner * image_stride + (cells % channel_stride + base * channel_stride)
+        flat_result[target + channel_offsets] = _normalised(values, owner, groups)
+
+
+#: Unit-cube axes ``(vertical, horizontal, depth)`` of each projection. GPD's projections swap
+#: coordinate rows ``(0, 2)`` then ``(1, 2)``: (x, y, z) -> (z, y, x) -> (z, x, y); the
+#: vertical axis gives the row ``size - 1 - cell`` (unit 0 at the bottom).
+_PROJECTION_AXES = ((0, 1, 2), (2, 1, 0), (2, 0, 1))
+
+
+def _occupied_cells(key: NDArray, lookup: NDArray) -> tuple[NDArray, NDArray, NDArray]:
+    """The distinct ``key`` values (cells), the cell of each key and the number of keys per cell.
+
+    Like ``np.unique(key, return_inverse=True, return_counts=True)`` without a sort: each cell
+    is represented by one of its positions in ``key`` and the cells are listed in the order of
+    their representatives (so a key sequence sorted by grasp keeps the cells sorted by grasp).
+    ``lookup`` is scratch space (contents ignored) indexable by every key.
+    """
+    positions = np.arange(len(key))
+    lookup[key] = positions  # one position per cell survives (whichever: all are equivalent)
+    representatives = np.flatnonzero(lookup.take(key) == positions)
+    cells = key.take(representatives)
+    lookup[cells] = np.arange(len(cells))
+    inverse = lookup.take(key)
+    return cells, inverse, np.bincount(inverse, minlength=len(cells))
+
+
+def _local_normals(rot: NDArray, normals: NDArray, grasp_index: NDArray, point_index: NDArray) -> list[NDArray]:
+    """``|R^T n|`` of each pair's normal in its grasp's frame, as three rows ``(K,)``.
+
+    ``normals`` are coordinate rows ``(3, N)``. Summed as ``(R0i n0 + R1i n1) + R2i n2``
+    without fused multiply-add, as ``np.einsum`` does.
+    """
+    n = [normals[j].take(point_index) for j in range(3)]
+    out = []
+    for i in range(3):
+        value = rot[:, 0, i].take(grasp_index) * n[0]
+        value += rot[:, 1, i].take(grasp_index) * n[1]
+        value += rot[:, 2, i].take(grasp_index) * n[2]
+        out.append(np.abs(value, out=value))
+    return out
+
+
+def _normalised(values: NDArray, owner: NDArray, groups: tuple[tuple[int, int], ...]) -> NDArray[np.uint8]:
+    """Per-cell channel values ``(m, K)`` (>= 0) mapped to 0..255, per grasp and channel group.
+
+    Each grasp's channel group (rows ``start:stop``) is divided by its maximum (GPD's min-max
+    normalisation, with the minimum taken as 0: every grasp image has empty pixels, value 0).
+    ``owner`` (the grasp of each cell, non-decreasing) groups the cells.
+    """
+    bounds = np.concatenate(([0], np.flatnonzero(owner[1:] != owner[:-1]) + 1, [len(owner)]))
+    first = bounds[:-1]  # first cell of each grasp with cells
+    cells_per_grasp = bounds[1:] - first
+    peaks = np.maximum.reduceat(values, first, axis=1)  # (m, grasps with cells)
+    pixels = np.empty(values.shape, dtype=np.uint8)
+    for start, stop in groups:
+        peak = peaks[start:stop].max(axis=0)
+        scale = np.where(peak > 0, 255.0 / np.where(peak > 0, peak, 1.0), 0.0)
+        scaled = values[start:stop] * np.repeat(scale, cells_per_grasp)
+        pixels[start:stop] = np.rint(scaled, out=scaled)
+    return pixels
 
 
 def _to_unit(local: NDArray, params: ImageParams) -> NDArray:
-    """Hand-frame points ``(..., 3)`` -> unit-cube coordinates (GPD's transformPointsToUnitImage)."""
-    scale = np.array([1.0 / params.depth, 1.0 / params.outer_diameter, 0.5 / params.height], dtype=local.dtype)
-    shift = np.array([0.0, 0.5, 0.5], dtype=local.dtype)
-    return local * scale + shift
+    """Hand-frame coordinate rows ``(3, K)`` -> unit-cube rows (GPD's transformPointsToUnitImage).
 
-
-def _project(unit: NDArray, proj: int, size: int) -> tuple[NDArray, NDArray, NDArray]:
-    """Pixel rows, columns and depth value of unit-cube points in projection ``proj``.
-
-    GPD's projections swap coordinate rows ``(0, 2)`` then ``(1, 2)``: (x, y, z) -> (z, y, x)
-    -> (z, x, y); the first coordinate is vertical (row ``size - 1 - cell``), the second
-    horizontal and the third the depth.
+    Clipped into ``[0, 1)`` against rounding at the faces (GPD's strict bounds, expressed in
+    unit coordinates).
     """
-    order = ((0, 1, 2), (2, 1, 0), (2, 0, 1))[proj]
-    vertical = np.minimum(np.floor(unit[:, order[0]] * size).astype(np.int64), size - 1)
-    horizontal = np.minimum(np.floor(unit[:, order[1]] * size).astype(np.int64), size - 1)
-    return size - 1 - vertical, horizontal, unit[:, order[2]]
+    scale = np.array([[1.0 / params.depth], [1.0 / params.outer_diameter], [0.5 / params.height]])
+    shift = np.array([[0.0], [0.5], [0.5]])
+    unit = local * scale
+    unit += shift
+    np.maximum(unit, 0.0, out=unit)
+    np.minimum(unit, np.nextafter(1.0, 0.0), out=unit)
+    return unit
 
 
 def _dilate_in_place(images: NDArray[np.uint8]) -> None:
-    """3x3 grey dilation (maximum) over the last two axes, zero outside the image."""
-    original = images.copy()
-    np.maximum(images[..., :-1], original[..., 1:], out=images[..., :-1])
-    np.maximum(images[..., 1:], original[..., :-1], out=images[..., 1:])
-    np.copyto(original, images)
-    np.maximum(images[..., :-1, :], original[..., 1:, :], out=images[..., :-1, :])
-    np.maximum(images[..., 1:, :], original[..., :-1, :], out=images[..., 1:, :])
+    """3x3 grey dilation (maximum) over the last two axes, zero outside the image.
+
+    ``images`` may be a view (the last two axes contiguous). Works on each image as one flat
+    row (long contiguous runs instead of ``size``-pixel rows): a horizontal 3-maximum whose
+    wrap-around at the row ends is then corrected, followed by a vertical 3-maximum as the
+    maximum of row pairs.
+    """
+    size = images.shape[-1]
+    flat = images.reshape(images.shape[:-2] + (-1,))
+    if not np.may_share_memory(flat, images):
+        raise ValueError("_dilate_in_place needs images whose last two axes are contiguous")
+    across = flat.copy()
+    np.maximum(across[..., 1:], flat[..., :-1], out=across[..., 1:])
+    np.maximum(across[..., :-1], flat[..., 1:], out=across[..., :-1])
+    across_square = across.reshape(images.shape)
+    np.maximum(images[..., 0], images[..., 1], out=across_square[..., 0])  # no left neighbour
+    np.maximum(images[..., -2], images[..., -1], out=across_square[..., -1])  # no right neighbour
+    pairs = np.maximum(across[..., :-size], across[..., size:])  # rows (r, r + 1)
+    np.maximum(pairs[..., :-size], pairs[..., size:], out=flat[..., size:-size])
+    flat[..., :size] = pairs[..., :size]
+    flat[..., -size:] = pairs[..., -size:]
 
 
 class _RangeBuffer:
@@ -318,6 +447,9 @@ class _RangeBuffer:
         buffer = np.full(self.shape[0] * self.shape[1], np.inf)
         np.minimum.at(buffer, cells[:, 0] * self.shape[1] + cells[:, 1], ranges)
         self.buffer = buffer.astype(np.float32)
+        # The buffer inside a one-cell border of "no observation" (inf): lookups clip to it.
+        self.padded = np.full((self.shape[0] + 2) * (self.shape[1] + 2), np.inf, dtype=np.float32)
+        self.padded.reshape(self.shape[0] + 2, -1)[1:-1, 1:-1] = self.buffer.reshape(self.shape)
 
     def occluded_local(self, rot: NDArray, pos: NDArray, local: NDArray) -> NDArray[np.bool_]:
         """Occlusion ``(G, K)`` of hand-frame points ``local (K, 3)`` of grasps ``(rot, pos)``.
@@ -330,19 +462,38 @@ class _RangeBuffer:
             return np.zeros((n, k), dtype=bool)
         to_cam = np.einsum("ab,gbc->gac", self.basis, rot).astype(np.float32)  # hand -> virtual camera
         offset = ((pos - self.camera) @ self.basis.T).astype(np.float32)
-        cam = np.matmul(local.astype(np.float32)[None], to_cam.transpose(0, 2, 1))
-        cam += offset[:, None, :]
-        x, y, z = cam[..., 0], cam[..., 1], cam[..., 2]
+        # (n, 3, k): coordinates as contiguous rows. The same float32 products as
+        # ``local @ to_cam^T`` (each coordinate is one dot product over the hand axes).
+        cam = np.matmul(to_cam, local.astype(np.float32).T)
+        cam += offset[:, :, None]
+        x, y, z = cam[:, 0], cam[:, 1], cam[:, 2]
         in_front = z > 1e-6
-        inv = np.where(in_front, 1.0 / np.where(in_front, z, 1.0), 0.0).astype(np.float32)
-        col = np.floor((x * inv - self.origin[0]) / self.pitch).astype(np.int64)
-        row = np.floor((y * inv - self.origin[1]) / self.pitch).astype(np.int64)
-        ok = in_front & (col >= 0) & (col < self.shape[0]) & (row >= 0) & (row < self.shape[1])
-        flat = np.where(ok, col * self.shape[1] + row, 0)
-        nearest = np.where(ok, self.buffer[flat], np.inf)
-        ranges = np.sqrt(x * x + y * y + z * z)
+        inv = np.divide(1.0, np.where(in_front, z, np.float32(1.0)))  # float32; unused behind the camera
+        cell = self._padded_cell(x * inv, 0)
+        cell *= self.shape[1] + 2
+        cell += self._padded_cell(y * inv, 1)
+        cell *= in_front  # behind the camera: the border cell 0 (no observation)
+        nearest = self.padded.take(cell.astype(np.intp))
+        ranges = x * x
+        ranges += y * y
+        ranges += z * z
+        np.sqrt(ranges, out=ranges)
         margin = 0.003  # the observed surface itself is not occluded space
-        return (ranges > nearest + margin) & (ranges <= nearest + self.shadow_length)
+        occluded = ranges > nearest + margin
+        occluded &= ranges <= nearest + self.shadow_length
+        return occluded
+
+    def _padded_cell(self, tangent: NDArray[np.float32], axis: int) -> NDArray:
+        """Cell of ``tangent`` along ``axis`` in the padded buffer (float64, integral values).
+
+        Cells outside the grid clip to the border (0 or ``shape[axis] + 1``), which holds inf.
+        """
+        cell = np.subtract(tangent, self.origin[axis])  # float64, as the grid was built
+        cell /= self.pitch
+        np.floor(cell, out=cell)
+        np.clip(cell, -1.0, float(self.shape[axis]), out=cell)
+        cell += 1.0
+        return cell
 
     def occluded(self, world: NDArray) -> NDArray[np.bool_]:
         """Whether each world point ``(N, 3)`` is occluded (see :meth:`occluded_local`)."""
@@ -356,30 +507,68 @@ def _occlusion_channels(
 
     The unit cube is sampled on a ``cells^3`` grid (``cells = size / OCCLUSION_CELL_PIXELS``);
     each projection's pixel shows the fraction of its column (along that projection's viewing
-    axis) that is occluded, upsampled to ``size`` by repetition, then dilated and normalised
-    like the other channels.
+    axis) that is occluded, normalised like the other channels, upsampled to ``size`` by
+    repetition and dilated (3x3 maximum): the channels are written dilated already.
     """
     n = len(rot)
     size = params.size
-    cells = max(2, int(math.ceil(size / OCCLUSION_CELL_PIXELS)))
+    cells, local = _occlusion_samples(params)
+    occ = occlusion.occluded_local(rot, pos, local).reshape(n, cells, cells, cells)  # (g, x, y, z)
+    # Occluded samples along each projection's depth axis, as (rows, cols) images.
+    # Projection 1: rows = x, cols = y (depth z); 2: rows = z, cols = y (depth x);
+    # 3: rows = z, cols = x (depth y). Rows are flipped so unit 0 is the bottom row (GPD).
+    occ = occ.view(np.uint8)
+    counts = (
+        np.einsum("gxyz->gxy", occ),  # uint8 sums (at most ``cells``)
+        np.einsum("gxyz->gzy", occ),
+        np.einsum("gxyz->gzx", occ),
+    )
+    table = _fraction_table(cells)
+    for proj, count in enumerate(counts):
+        count = count[:, ::-1, :]
+        peak = count.max(axis=(1, 2))
+        _upsample_dilated(table[peak[:, None, None], count], result[:, proj * 5 + 4])
+
+
+def _upsample_dilated(grid: NDArray[np.uint8], out: NDArray[np.uint8]) -> None:
+    """``out (n, size, size)``: grid images ``(n, cells, cells)`` upsampled by repetition, then
+    dilated (3x3 maximum, zero outside), computed from the grid cells around each pixel.
+
+    Pixel ``r`` lies in grid cell ``min(r * cells // size, cells - 1)`` (non-decreasing), so
+    the pixels ``r - 1 .. r + 1`` (clipped to the image) lie in the cells ``nearby[:, r]``.
+    """
+    cells, size = grid.shape[-1], out.shape[-1]
+    pixel_cell = np.minimum((np.arange(size) * cells) // size, cells - 1)
+    nearby = pixel_cell[np.clip(np.arange(size) + np.array([[-1], [0], [1]]), 0, size - 1)]
+    across = np.maximum(grid.take(nearby[0], axis=2), grid.take(nearby[1], axis=2))
+    np.maximum(across, grid.take(nearby[2], axis=2), out=across)  # (n, cells, size)
+    np.maximum(across.take(nearby[0], axis=1), across.take(nearby[1], axis=1), out=out)
+    np.maximum(out, across.take(nearby[2], axis=1), out=out)
+
+
+@functools.lru_cache(maxsize=8)
+def _occlusion_samples(params: ImageParams) -> tuple[int, NDArray]:
+    """Cells per side and hand-frame centres ``(cells^3, 3)`` (read-only) of the occlusion grid."""
+    cells = max(2, int(math.ceil(params.size / OCCLUSION_CELL_PIXELS)))
     axis = (np.arange(cells) + 0.5) / cells
     grid = np.stack(np.meshgrid(axis, axis, axis, indexing="ij"), axis=-1).reshape(-1, 3)
     local = np.empty_like(grid)
     local[:, 0] = grid[:, 0] * params.depth
     local[:, 1] = grid[:, 1] * params.outer_diameter - params.outer_diameter / 2.0
     local[:, 2] = grid[:, 2] * 2.0 * params.height - params.height
-    occ = occlusion.occluded_local(rot, pos, local).reshape(n, cells, cells, cells)  # (g, x, y, z)
-    # Fraction occluded along each projection's depth axis, as (rows, cols) images.
-    # Projection 1: rows = x, cols = y (depth z); 2: rows = z, cols = y (depth x);
-    # 3: rows = z, cols = x (depth y). Rows are flipped so unit 0 is the bottom row (GPD).
-    fractions = (
-        occ.mean(axis=3),  # (g, x, y)
-        occ.mean(axis=1).transpose(0, 2, 1),  # (g, z, y)
-        occ.mean(axis=2).transpose(0, 2, 1),  # (g, z, x)
-    )
-    rows = np.minimum((np.arange(size) * cells) // size, cells - 1)
-    for proj, frac in enumerate(fractions):
-        frac = frac[:, ::-1, :]
-        peak = frac.max(axis=(1, 2), keepdims=True)
-        scaled = np.rint(frac * np.where(peak > 0, 255.0 / np.where(peak > 0, peak, 1.0), 0.0)).astype(np.uint8)
-        result[:, proj * 5 + 4] = scaled[:, rows][:, :, rows]
+    local.flags.writeable = False
+    return cells, local
+
+
+@functools.lru_cache(maxsize=8)
+def _fraction_table(cells: int) -> NDArray[np.uint8]:
+    """``table[peak, k]``: the pixel of an occluded fraction ``k / cells`` in an image whose
+    largest fraction is ``peak / cells``, normalised to 0..255 like every channel group.
+
+    The fractions are evaluated exactly as a mean over the ``cells`` samples would give them.
+    """
+    fraction = np.arange(cells + 1) / cells
+    scale = np.where(fraction > 0, 255.0 / np.where(fraction > 0, fraction, 1.0), 0.0)
+    table = np.rint(fraction[None, :] * scale[:, None]).astype(np.uint8)
+    table.flags.writeable = False
+    return table
