@@ -248,3 +248,21 @@ def test_images_do_not_depend_on_the_chunk_size():
     assert reference.any()
     for chunk_size in (1, 4, 100):
         np.testing.assert_array_equal(grasp_images(cloud, grasps, ImageParams(channels=15), chunk_size=chunk_size), reference)
+
+
+def test_range_buffer_stays_small_on_degenerate_clouds():
+    """Duplicated points and points almost beside the camera: a bounded buffer, defined images."""
+    rng = np.random.default_rng(0)
+    camera = np.array([0.0, 0.0, 1.0])
+    dup = np.tile([[0.0, 0.0, 0.5]], (500, 1))
+    beside = np.array([[5.0, 0.0, 1.0 - 1e-5], [-5.0, 3.0, 1.0 - 1e-5]])  # tangent coordinates ~1e5
+    points = np.concatenate([dup, beside, rng.normal([0, 0, 0.5], 0.01, (20, 3))])
+    normals = np.tile([0.0, 0.0, 1.0], (len(points), 1))
+    cloud = PointCloud(points, normals, camera)
+    buffer = images_module._RangeBuffer(cloud, 0.1)
+    assert max(buffer.shape) <= images_module.RANGE_BUFFER_MAX_SIDE
+    pose = np.eye(4)
+    pose[:3, :3] = [[0, 0, -1], [0, 1, 0], [1, 0, 0]]  # approach +z, from below the points
+    pose[:3, 3] = [0.0, 0.0, 0.47]
+    images = grasp_images(cloud, GraspSet(pose[None], np.array([0.05])), ImageParams(channels=15))
+    assert images.shape == (1, 15, 60, 60) and images.any()

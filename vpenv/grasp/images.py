@@ -42,6 +42,9 @@ from vpenv.pointcloud import PointCloud
 CHANNEL_VARIANTS = (15, 12, 3)
 #: Pixels per cell of the grid on which occluded space is sampled (5 px = 5 mm x 8 mm x 3 mm).
 OCCLUSION_CELL_PIXELS = 5
+#: Largest side (cells) of the range buffer behind the occlusion channels; a camera view's
+#: buffer is a few hundred cells a side.
+RANGE_BUFFER_MAX_SIDE = 2048
 #: Indices into a 15-channel image for each variant.
 CHANNEL_INDEX: dict[int, tuple[int, ...]] = {
     15: tuple(range(15)),
@@ -440,7 +443,10 @@ class _RangeBuffer:
             pitch = 1.5 * float(np.median(spacing[:, 1]))
         else:
             pitch = 0.0
-        self.pitch = max(pitch, 1e-4)
+        # At most RANGE_BUFFER_MAX_SIDE cells a side: a degenerate cloud (duplicated points, points
+        # almost beside the camera) would otherwise ask for a buffer of many GiB.
+        extent = float(np.max(tangent.max(axis=0) - tangent.min(axis=0)))
+        self.pitch = max(pitch, 1e-4, extent / (RANGE_BUFFER_MAX_SIDE - 3))
         self.origin = tangent.min(axis=0) - self.pitch
         cells = np.floor((tangent - self.origin) / self.pitch).astype(np.int64)
         self.shape = tuple(cells.max(axis=0) + 2)
