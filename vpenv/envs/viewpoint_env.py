@@ -155,6 +155,9 @@ class ViewpointGraspEnv(gym.Env):
         object_seed: seed of the procedural object sets.
         render_size: ``(width, height)`` of the ``rgb_array`` picture.
         device: torch device of the classifier.
+        classifier_precision: inference precision of the classifier: ``"float32"`` (default; the
+            shipped maps, policy and reports use it), ``"bfloat16"`` or ``"int8"`` (CPU; about 3x
+            faster classification, held-out accuracy on the classifier card).
         gt_cache_size: object models whose mesh ground truth (dense surface sample and its
             k-d tree, 1-4 MB each) is kept across episodes (LRU); building one takes milliseconds.
     """
@@ -190,6 +193,7 @@ class ViewpointGraspEnv(gym.Env):
         device: str = "cpu",
         gt_cache_size: int = 8,
         table_filter: bool = True,
+        classifier_precision: str = "float32",
     ) -> None:
         super().__init__()
         self._kwargs = dict(
@@ -201,7 +205,7 @@ class ViewpointGraspEnv(gym.Env):
             min_camera_height=min_camera_height, neighbourhood_distance=neighbourhood_distance,
             neighbourhood_angle_deg=neighbourhood_angle_deg, target_samples=target_samples,
             object_seed=object_seed, render_size=tuple(render_size), device=device, gt_cache_size=gt_cache_size,
-            table_filter=bool(table_filter),
+            table_filter=bool(table_filter), classifier_precision=classifier_precision,
         )
         self._scene = None
         self._closed = False
@@ -255,7 +259,8 @@ class ViewpointGraspEnv(gym.Env):
         self.sampler = CandidateSampler(self.hand, SamplerParams(num_samples=int(num_samples), hand_axis=sampler))
         self.target_sampler = CandidateSampler(self.hand, SamplerParams(num_samples=int(target_samples), hand_axis=sampler))
         self.detector = GraspDetector(
-            self.sampler, self._load_classifier(classifier, device), table_height=0.0 if table_filter else None
+            self.sampler, self._load_classifier(classifier, device, classifier_precision),
+            table_height=0.0 if table_filter else None,
         )
         self.observer = ObserverCamera(width=int(render_size[0]), height=int(render_size[1]))
 
@@ -277,19 +282,21 @@ class ViewpointGraspEnv(gym.Env):
 
     # ------------------------------------------------------------------ construction helpers
     @staticmethod
-    def _load_classifier(classifier: str | None, device: str):
+    def _load_classifier(classifier: str | None, device: str, precision: str = "float32"):
         from vpenv.grasp.classifier import GraspClassifier, LeNet, load_default_classifier
 
         if classifier is None:
-            return load_default_classifier(device=device)
+            return load_default_classifier(device=device, precision=precision)
         if classifier == UNTRAINED:
             import torch
 
             with torch.random.fork_rng(devices=[]):
                 torch.manual_seed(0)
                 net = LeNet(channels=3)
-            return GraspClassifier(net, device=device, meta={"weights": "untrained (fixed random init, seed 0)"})
-        return GraspClassifier.load(classifier, device=device)
+            if precision == "int8":
+                raise ValueError("classifier_precision 'int8' needs calibrated weights; the untrained classifier has none")
+            return GraspClassifier(net, device=device, precision=precision, meta={"weights": "untrained (fixed random init, seed 0)"})
+        return GraspClassifier.load(classifier, device=device, precision=precision)
 
     def _clear_episode(self) -> None:
         self._placed = None
