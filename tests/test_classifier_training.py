@@ -83,3 +83,35 @@ def test_training_mirrors_only_the_variants_it_can_mirror_exactly(channels, mirr
     assert info["history"][-1]["val_accuracy"] > 0.8  # the block is easy to find, flipped or not
     _, off = train_classifier(data, channels, TrainConfig(epochs=1, mirror=False, bf16=False), progress=False, log=lambda *_: None)
     assert off["mirror_augmentation"] is False
+
+
+def test_calibrate_command_adds_int8_ranges_and_keeps_the_weights(tmp_path):
+    import json
+
+    import torch
+
+    from vpenv.cli import main
+    from vpenv.grasp.classifier import GraspClassifier
+    from vpenv.grasp.dataset import save_dataset
+    from vpenv.grasp.training import TrainConfig, train_classifier
+
+    data = _synthetic_dataset()
+    data["config"] = np.asarray(json.dumps({}))
+    classifier, _ = train_classifier(data, 3, TrainConfig(epochs=1, bf16=False), progress=False, log=lambda *_: None)
+    weights = classifier.save(tmp_path / "classifier_3ch.pt")
+    before = torch.load(weights, weights_only=True)
+    assert before["activation_ranges"] is None
+    dataset = save_dataset(tmp_path / "data.npz", data)
+    assert main(["detector", "calibrate", "--data", str(dataset), "--weights", str(tmp_path), "--channels", "3", "--samples", "50"]) == 0
+    after = torch.load(weights, weights_only=True)
+    assert all(torch.equal(before["state_dict"][k], after["state_dict"][k]) for k in before["state_dict"])
+    assert set(after["activation_ranges"]) == {"conv1", "conv2", "fc1"}
+    fast = GraspClassifier.load(weights, precision="int8")
+    images = data["images"][:20, :3]
+    ref = GraspClassifier.load(weights).scores(images)
+    assert np.corrcoef(fast.scores(images), ref)[0, 1] > 0.99
+    # the ranges come from training-split images only: the same with the test objects removed
+    train_only = {k: (v[data["split"] == 0] if isinstance(v, np.ndarray) and v.shape[:1] == data["split"].shape else v) for k, v in data.items()}
+    save_dataset(tmp_path / "train_only.npz", train_only)
+    assert main(["detector", "calibrate", "--data", str(tmp_path / "train_only.npz"), "--weights", str(tmp_path), "--channels", "3", "--samples", "50"]) == 0
+    assert torch.load(weights, weights_only=True)["activation_ranges"] == after["activation_ranges"]

@@ -318,6 +318,16 @@ def render_variant_card(card: dict, channels: str) -> str:
         f"ROC AUC {test.get('roc_auc', float('nan')):.4f}",
         f"- default variant: {'yes' if str(card.get('default_channels')) == str(channels) else 'no'} "
         f"(default: {card.get('default_channels')} channels)",
+    ]
+    fast = variant.get("test_by_precision") or {}
+    if fast:
+        cal = variant.get("calibration") or {}
+        lines.append(
+            "- held-out accuracy by inference precision: "
+            + ", ".join(f"{p} {_fmt((fast.get(p) or {}).get('accuracy'))}" for p in ("bfloat16", "int8") if p in fast)
+            + (f" (int8 activation ranges from {cal.get('samples')} training images, seed {cal.get('seed')}: `{cal.get('command')}`)" if cal else "")
+        )
+    lines += [
         "",
         "All variants side by side, the data and the notes: `classifier.md` / `classifier.json`.",
         "",
