@@ -120,7 +120,10 @@ class QuantizedLeNet(nn.Module):
 
     def __init__(self, folded: nn.Module, ranges: Mapping[str, list[float]]) -> None:
         super().__init__()
-        from torch.ao.nn import quantized as nnq
+        try:
+            from torch.ao.nn import quantized as nnq
+        except ImportError as exc:  # torch moves eager quantization to torchao
+            raise ValueError(f"int8 inference needs torch.ao.nn.quantized, which this torch {torch.__version__} lacks") from exc
 
         ranges = check_activation_ranges(ranges)
         with warnings.catch_warnings():  # torch.ao's notice that eager quantization moves to torchao
