@@ -183,3 +183,14 @@ def test_default_detector_in_int8_scores_the_same_candidates_as_float32():
     np.testing.assert_array_equal(fast.candidates.poses, ref.candidates.poses)
     assert np.corrcoef(fast.candidates.scores, ref.candidates.scores)[0, 1] > 0.99
     assert np.mean(fast.positives == ref.positives) > 0.95
+
+
+def test_detection_keeps_the_view_its_images_are_computed_on():
+    from vpenv.grasp.images import grasp_images
+
+    cloud = _box_view()
+    det = _detector().detect(cloud, np.random.default_rng(0), centre=np.array([0.03, 0.0, 0.09]), radius=0.08, return_images=True)
+    assert det.view is not None and len(det.view) == det.num_points and det.view.normals is not None
+    np.testing.assert_array_equal(grasp_images(det.view, det.candidates, ImageParams(channels=3)), det.images)
+    empty = _detector().detect(PointCloud(np.zeros((0, 3)), None, np.zeros(3)), np.random.default_rng(0), return_images=True)
+    assert empty.view is None and empty.images.shape == (0, 3, 60, 60)

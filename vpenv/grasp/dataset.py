@@ -140,13 +140,13 @@ def generate_object(task: tuple[int, int, str, GenerationConfig]) -> dict[str, N
     ships a few, e.g. ``random_urdfs/168`` with NaN vertices) gives no examples and a
     ``"skipped"`` reason, which :func:`generate_dataset` warns about and lists in its summary.
     """
-    from vpenv.grasp.ground_truth import MeshGroundTruth
-    from vpenv.grasp.hand import HandGeometry, lowest_hand_height
-    from vpenv.grasp.images import ImageParams, grasp_images
     from vpenv.geometry import grasp_centre
+    from vpenv.grasp.detector import GraspDetector
+    from vpenv.grasp.ground_truth import MeshGroundTruth
+    from vpenv.grasp.hand import HandGeometry
+    from vpenv.grasp.images import ImageParams, grasp_images
     from vpenv.grasp.sampler import CandidateSampler, SamplerParams, TargetNeighbourhood
     from vpenv.grasp.targets import sample_true_target
-    from vpenv.pointcloud import PointCloud
     from vpenv.sim import CameraIntrinsics, DepthCamera, Scene
 
     position, object_index, split, config = task
@@ -155,6 +155,9 @@ def generate_object(task: tuple[int, int, str, GenerationConfig]) -> dict[str, N
     rng = np.random.default_rng([view_seed, SPLIT_CODES[split], object_index])
     hand = HandGeometry()
     sampler = CandidateSampler(hand, SamplerParams(num_samples=config.num_samples))
+    # The env's detector without a classifier: the same crop, sample draw, hand search and
+    # table filter; images are computed below for the balanced subset only.
+    detector = GraspDetector(sampler, None, table_height=0.0 if config.table_filter else None)
     target_sampler = CandidateSampler(hand, SamplerParams(num_samples=config.target_samples))
     params = ImageParams(size=config.image_size, channels=15)
     intrinsics = CameraIntrinsics(width=config.width, height=config.height)
@@ -186,14 +189,8 @@ def generate_object(task: tuple[int, int, str, GenerationConfig]) -> dict[str, N
             if len(cloud) < 10:
                 continue
             centre = aim if neighbourhood is not None else cloud.points[rng.integers(len(cloud))]
-            points, normals = sampler.preprocess(cloud, centre, config.roi_radius)
-            n_samples = min(config.num_samples, len(points))
-            if n_samples == 0:
-                continue
-            index = np.sort(rng.choice(len(points), size=n_samples, replace=False))
-            grasps = sampler.search(points, normals, points[index], neighbourhood).grasps
-            if config.table_filter and len(grasps):
-                grasps = grasps.subset(lowest_hand_height(grasps.poses, hand) >= 0.0)
+            detection = detector.detect(cloud, rng, centre=centre, radius=config.roi_radius, neighbourhood=neighbourhood)
+            grasps = detection.candidates
             if len(grasps) == 0:
                 continue
             labels = np.asarray(truth.label(grasps), dtype=bool)
@@ -207,8 +204,7 @@ def generate_object(task: tuple[int, int, str, GenerationConfig]) -> dict[str, N
             if len(take) == 0:
                 continue
             chosen = grasps.subset(np.sort(take))
-            view_cloud = PointCloud(points, normals, cloud.camera_position)
-            out["images"].append(grasp_images(view_cloud, chosen, params))
+            out["images"].append(grasp_images(detection.view, chosen, params))
             out["labels"].append(labels[np.sort(take)])
             out["view_index"].append(np.full(len(chosen), view, dtype=np.int32))
             out["widths"].append(chosen.widths.astype(np.float32))

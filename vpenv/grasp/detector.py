@@ -51,6 +51,8 @@ class Detection:
         threshold: score above which a candidate is a positive.
         timings: milliseconds per stage (see module docstring).
         images: the kept candidates' grasp images when ``return_images`` was set.
+        view: the cloud the hand search saw (cropped, voxelised, with normals; the cloud grasp
+            images of these candidates are computed on), ``None`` for an empty result.
     """
 
     candidates: GraspSet
@@ -61,6 +63,7 @@ class Detection:
     threshold: float = 0.0
     timings: dict[str, float] = field(default_factory=lambda: {s: 0.0 for s in STAGES})
     images: NDArray[np.uint8] | None = None
+    view: PointCloud | None = None
 
     @property
     def positives(self) -> NDArray[np.bool_]:
@@ -203,10 +206,10 @@ class GraspDetector:
         timings["keep"] = _ms(t0)
 
         images = None
+        view = PointCloud(points, normals, cloud.camera_position) if len(points) else None
         if self.classifier is not None:
             t0 = time.perf_counter()
-            view = PointCloud(points, normals, cloud.camera_position)
-            images = grasp_images(view, kept, self.image_params)
+            images = grasp_images(view, kept, self.image_params) if view is not None else _no_images(self.image_params)
             timings["images"] = _ms(t0)
             t0 = time.perf_counter()
             kept.scores = self.classifier.scores(images).astype(np.float64)
@@ -227,7 +230,12 @@ class GraspDetector:
             threshold=self.threshold,
             timings=timings,
             images=images if return_images else None,
+            view=view,
         )
+
+
+def _no_images(params: ImageParams) -> NDArray[np.uint8]:
+    return np.zeros((0, params.channels, params.size, params.size), dtype=np.uint8)
 
 
 def _ms(t0: float) -> float:
