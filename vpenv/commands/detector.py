@@ -274,10 +274,7 @@ def _train(args: argparse.Namespace) -> int:
     if args.default_channels is not None:
         card["default_channels"] = args.default_channels
     card.setdefault("default_channels", max(int(c) for c in card["variants"]))
-    card_path.write_text(json.dumps(clean_json(card), indent=2) + "\n")
-    (out / "classifier.md").write_text(render_card(card))
-    for key in card["variants"]:
-        (out / f"classifier_{key}ch.md").write_text(render_variant_card(card, key))
+    write_cards(out, card)
     print(f"wrote {card_path}, {out / 'classifier.md'} and one card per weights file")
     return 0
 
@@ -333,6 +330,14 @@ def render_variant_card(card: dict, channels: str) -> str:
         "",
     ]
     return "\n".join(lines)
+
+
+def write_cards(folder: Path, card: dict) -> None:
+    """Write the JSON card, ``classifier.md`` and one card per weights file into ``folder``."""
+    (folder / "classifier.json").write_text(json.dumps(clean_json(card), indent=2) + "\n")
+    (folder / "classifier.md").write_text(render_card(card))
+    for key in card["variants"]:
+        (folder / f"classifier_{key}ch.md").write_text(render_variant_card(card, key))
 
 
 def leaf_parts(info: dict) -> list[dict]:
@@ -522,10 +527,7 @@ def _calibrate(args: argparse.Namespace) -> int:
         ranges = ", ".join(f"{k} [{lo:.2f}, {hi:.2f}]" for k, (lo, hi) in record["activation_ranges"].items())
         print(f"[{channels}ch] {record['samples']} training images: {ranges}; wrote {path}")
     if card:
-        card_path.write_text(json.dumps(clean_json(card), indent=2) + "\n")
-        (folder / "classifier.md").write_text(render_card(card))
-        for key in card["variants"]:
-            (folder / f"classifier_{key}ch.md").write_text(render_variant_card(card, key))
+        write_cards(folder, card)
         print(f"updated {card_path} and the cards")
     return 0
 

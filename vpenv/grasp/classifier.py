@@ -160,7 +160,7 @@ class GraspClassifier:
     def calibrate(self, images: NDArray | torch.Tensor, batch_size: int = 256) -> dict[str, list[float]]:
         """Measure and keep the activation ranges int8 inference needs, on ``images`` (raw
         ``(N, C, S, S)`` pixel values, e.g. a seeded sample of training images)."""
-        self.prepare(images[:1])  # validates the shape
+        self._check_shape(images)
         batches = (images[start : start + batch_size] for start in range(0, len(images), batch_size))
         self.activation_ranges = measure_activation_ranges(self.net, self.mean, self.std, batches, self.device)
         self._inference_net = None
@@ -170,25 +170,25 @@ class GraspClassifier:
         """Forget the cached inference copy (after training steps or loading weights)."""
         self._inference_net = None
 
-    def prepare(self, images: NDArray | torch.Tensor) -> torch.Tensor:
-        """Check and normalise a batch ``(N, C, S, S)`` (uint8 or float in [0, 255])."""
+    def _check_shape(self, images: NDArray | torch.Tensor) -> None:
         shape = tuple(images.shape)
         expected = (self.channels, self.image_size, self.image_size)
         if len(shape) != 4 or shape[1:] != expected:
             raise ValueError(f"expected images of shape (N, {expected[0]}, {expected[1]}, {expected[2]}), got {shape}")
+
+    def prepare(self, images: NDArray | torch.Tensor) -> torch.Tensor:
+        """Check and normalise a batch ``(N, C, S, S)`` (uint8 or float in [0, 255])."""
+        self._check_shape(images)
         tensor = torch.as_tensor(images)
         tensor = tensor.to(self.device, non_blocking=True).float()
         return (tensor / 255.0 - self.mean) / self.std
 
     def logits(self, images: NDArray | torch.Tensor) -> NDArray[np.float32]:
         """Raw logits ``(N, 2)``, computed in batches of ``batch_size``."""
-        n = int(images.shape[0]) if len(images.shape) else 0
+        self._check_shape(images)
+        n = int(images.shape[0])
         if n == 0:
-            self.prepare(images)  # still validates the shape
             return np.zeros((0, 2), dtype=np.float32)
-        expected = (self.channels, self.image_size, self.image_size)
-        if len(images.shape) != 4 or tuple(images.shape[1:]) != expected:
-            raise ValueError(f"expected images of shape (N, {expected[0]}, {expected[1]}, {expected[2]}), got {tuple(images.shape)}")
         out = []
         net = self.inference_net()
         with torch.inference_mode():
