@@ -218,7 +218,7 @@ def _load_data(files: list[str]) -> dict:
 
 
 def _train(args: argparse.Namespace) -> int:
-    from vpenv.grasp.dataset import dataset_info, load_dataset
+    from vpenv.grasp.dataset import dataset_info
     from vpenv.grasp.training import TrainConfig, evaluate_by_category, split_objects, train_classifier
     from vpenv.grasp.classifier import GraspClassifier
 
@@ -536,7 +536,7 @@ def _eval(args: argparse.Namespace) -> int:
     import torch
 
     from vpenv.grasp.classifier import GraspClassifier
-    from vpenv.grasp.dataset import SPLIT_CODES, load_dataset
+    from vpenv.grasp.dataset import SPLIT_CODES
     from vpenv.grasp.training import evaluate_by_category
 
     torch.set_num_threads(args.threads)

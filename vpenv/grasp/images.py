@@ -284,7 +284,6 @@ def _point_channels(
     point_index)`` their pairs (sorted by grasp then point, so each cell sums its points in
     ascending point order).
     """
-    n = len(rot)
     size = params.size
     unit = _to_unit(local, params)
     local_normals = _local_normals(rot, normals, grasp_index, point_index)
@@ -517,7 +516,6 @@ def _occlusion_channels(
     repetition and dilated (3x3 maximum): the channels are written dilated already.
     """
     n = len(rot)
-    size = params.size
     cells, local = _occlusion_samples(params)
     occ = occlusion.occluded_local(rot, pos, local).reshape(n, cells, cells, cells)  # (g, x, y, z)
     # Occluded samples along each projection's depth axis, as (rows, cols) images.
