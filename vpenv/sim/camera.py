@@ -111,7 +111,18 @@ class DepthCamera:
             position, target: world points (m).
             rng: noise source (required by noisy models; ignored by ``"none"``).
         """
-        pose = self.pose(position, target)
+        return self.render_pose(scene, self.pose(position, target), rng)
+
+    def render_pose(
+        self, scene: Scene, pose: ArrayLike, rng: np.random.Generator | None = None, placed: ArrayLike | None = None
+    ) -> DepthImage:
+        """Render from a full camera-to-world ``pose`` (OpenCV frame: z forward, y down), e.g. a
+        wrist camera's true pose; the image's points are placed with ``placed`` (default
+        ``pose``): the pose perception believes, which differs from the true one under a
+        calibration or kinematic error."""
+        pose = np.asarray(pose, dtype=np.float64).reshape(4, 4)
+        if not np.all(np.isfinite(pose)):
+            raise ValueError("camera pose must be finite")
         intr = self.intrinsics
         view = view_matrix(pose).T.reshape(-1).tolist()  # PyBullet wants column-major lists
         flag = self._renderer_flag(scene)
@@ -129,4 +140,5 @@ class DepthCamera:
         depth = self.noise.apply(depth, intr, rng)
         with np.errstate(invalid="ignore"):
             depth[~((depth >= intr.min_range) & (depth <= intr.max_range))] = np.nan
-        return DepthImage(depth=depth, pose=pose, intrinsics=intr, segmentation=seg)
+        placed = pose if placed is None else np.asarray(placed, dtype=np.float64).reshape(4, 4)
+        return DepthImage(depth=depth, pose=placed, intrinsics=intr, segmentation=seg)

@@ -1,0 +1,213 @@
+"""Clutter-clearing rounds (paper Sec. VI): pour a pile, grasp until it is cleared or stuck.
+
+:class:`ClutterConfig` holds everything a round depends on; :class:`ClutterSession` builds what
+is shared by the rounds of one process (the two view evaluators with the Panda hand, the box
+map, the pile's object pool) and :meth:`ClutterSession.run_round` plays one round:
+
+* the pile: ``num_objects`` of the ``pool_size`` pool, poured with the round's seed
+  (``SeedSequence([seed, round]).generate_state(1)[0]``), the same for every strategy;
+* the error: :class:`~vpenv.robot.ErrorModel` ``(error, seed).round(round)``, the same for
+  every strategy (a paired design);
+* attempt ``k`` draws from ``default_rng([seed, round, k])``: the first attempt of a round is
+  the same for every strategy up to the views that differ;
+* the round ends when the pile is cleared, when the same failure type happens on the same
+  object ``max_same_failures`` (3) times in a row, when ``max_empty`` (3) attempts in a row find
+  no grasp, or after ``max_attempts`` grasps (default ``3 * num_objects``).
+
+Every attempt is recorded (:func:`attempt_record`): strategy, round, index, outcome, failure
+type, the views and their timings. Only attempts that executed a grasp count in Table II.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+import numpy as np
+
+from vpenv.clutter.strategy import StrategyParams, StrategyRunner, parse_strategy
+from vpenv.clutter.world import ClutterWorld, round_errors
+from vpenv.grasp.resolve import DetectorSettings
+from vpenv.perception.config import PerceptionConfig
+from vpenv.perception.evaluator import ViewEvaluator
+from vpenv.robot import ERROR_PRESETS, PANDA_HAND
+from vpenv.sim.pile import LAYOUTS, PileParams, pile_pool
+
+
+@dataclass(frozen=True)
+class ClutterConfig:
+    """One clutter experiment's settings (module docstring).
+
+    Attributes:
+        num_objects, pool_size, objects, split, layout: the piles (``objects`` an object-set
+            spec, ``None`` for the default mix of 10 boxes, 10 cylinders, 5 pybullet meshes).
+        error: the kinematic/calibration error preset (:data:`vpenv.robot.ERROR_PRESETS`).
+        noise: the wrist camera's depth noise model.
+        detector: the detector's name (built with the Panda hand).
+        seed: seeds the piles, errors and attempts.
+        max_attempts: grasps per round at most (``None``: ``3 * num_objects``).
+        max_same_failures, max_empty: the stop rules.
+        strategy: :class:`StrategyParams`.
+    """
+
+    num_objects: int = 10
+    pool_size: int = 25
+    objects: str | None = None
+    split: str = "test"
+    layout: str = "pile"
+    error: str = "medium"
+    noise: str = "none"
+    detector: str = "gpd"
+    seed: int = 0
+    max_attempts: int | None = None
+    max_same_failures: int = 3
+    max_empty: int = 3
+    strategy: StrategyParams = field(default_factory=StrategyParams)
+
+    def __post_init__(self) -> None:
+        if self.error not in ERROR_PRESETS:
+            raise ValueError(f"unknown error preset {self.error!r}; choose from {sorted(ERROR_PRESETS)}")
+        if self.layout not in LAYOUTS:
+            raise ValueError(f"layout must be one of {LAYOUTS}, got {self.layout!r}")
+        for name in ("num_objects", "pool_size", "max_same_failures", "max_empty"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or int(value) != value or value < 1:
+                raise ValueError(f"{name} must be a positive integer, got {value!r}")
+        if self.num_objects > self.pool_size:
+            raise ValueError(f"a pile of {self.num_objects} objects needs a pool of at least that many")
+        if self.max_attempts is not None and (int(self.max_attempts) != self.max_attempts or self.max_attempts < 1):
+            raise ValueError(f"max_attempts must be a positive integer or None, got {self.max_attempts!r}")
+
+    @property
+    def attempts_cap(self) -> int:
+        return 3 * self.num_objects if self.max_attempts is None else int(self.max_attempts)
+
+    def pile_seed(self, round_index: int) -> int:
+        return int(np.random.SeedSequence([self.seed, int(round_index)]).generate_state(1)[0])
+
+    def to_dict(self) -> dict[str, Any]:
+        d = asdict(self)
+        d["strategy"] = self.strategy.to_dict()
+        return d
+
+
+def _evaluator(config: ClutterConfig, samples: int) -> ViewEvaluator:
+    settings = DetectorSettings(name=config.detector, num_samples=samples, hand=PANDA_HAND)
+    return ViewEvaluator(PerceptionConfig(noise=config.noise, roi_radius=config.strategy.roi_radius, detector=settings))
+
+
+class ClutterSession:
+    """What the rounds of one process share (module docstring)."""
+
+    def __init__(self, config: ClutterConfig, box_map=None) -> None:
+        from vpenv.maps.defaults import load_default_maps
+
+        self.config = config
+        full = _evaluator(config, config.strategy.first_samples)
+        near = _evaluator(config, config.strategy.target_samples)
+        self.runner = StrategyRunner(
+            full, near, load_default_maps()["box"] if box_map is None else box_map, config.strategy
+        )
+        self.pool = pile_pool(config.objects, config.pool_size, config.split, config.seed)
+        self.pile_params = PileParams(num_objects=config.num_objects, layout=config.layout)
+
+    def world(self, round_index: int) -> ClutterWorld:
+        """Round ``round_index``'s world, its pile poured (the caller closes it)."""
+        c = self.config
+        world = ClutterWorld(
+            self.pool, self.pile_params, round_errors(c.error, c.seed, round_index), self.runner.near.camera
+        )
+        try:
+            world.pour(c.pile_seed(round_index))
+        except BaseException:
+            world.close()
+            raise
+        return world
+
+    def run_round(self, strategy: str, round_index: int, progress=None) -> dict[str, Any]:
+        """Play round ``round_index`` with ``strategy``; the round's record (module docstring).
+        ``progress(attempt_record)`` is called after every attempt."""
+        parse_strategy(strategy)
+        c = self.config
+        t0 = time.perf_counter()
+        attempts: list[dict] = []
+        with self.world(round_index) as world:
+            drawn = len(world.pile.round.drawn)
+            poured = len(world.objects)
+            streak: tuple[str, str, int] = ("", "", 0)
+            empty = 0
+            stop = "cleared"
+            index = 0
+            while True:
+                if not world.objects:
+                    stop = "cleared"
+                    break
+                executed = sum(1 for a in attempts if a["executed"])
+                if executed >= c.attempts_cap:
+                    stop = "max_attempts"
+                    break
+                rng = np.random.default_rng([c.seed, int(round_index), index])
+                plan, attempt = self.runner.attempt(world, strategy, rng)
+                record = attempt_record(strategy, round_index, index, plan, attempt, len(world.objects))
+                attempts.append(record)
+                index += 1
+                if progress is not None:
+                    progress(record)
+                if attempt is None:
+                    empty += 1
+                    if empty >= c.max_empty:
+                        stop = "no_grasp"
+                        break
+                    continue
+                empty = 0
+                if attempt.success:
+                    streak = ("", "", 0)
+                    continue
+                key = (attempt.failure or "", attempt.object)
+                streak = (*key, streak[2] + 1) if streak[:2] == key else (*key, 1)
+                if streak[2] >= c.max_same_failures:
+                    stop = "same_failure"
+                    break
+            pile = world.pile.round
+            summary = {
+                "strategy": strategy,
+                "round": int(round_index),
+                "pile_seed": c.pile_seed(round_index),
+                "drawn": drawn,
+                "poured": poured,
+                "left_out": list(pile.removed),
+                "grasped": list(pile.grasped),
+                "lost": list(pile.lost),
+                "remaining": len(world.objects),
+                "stop": stop,
+                "errors": {
+                    "preset": world.errors.preset,
+                    "joint_bias": world.errors.joint_bias.tolist(),
+                    "mount_error": world.errors.mount_error.tolist(),
+                },
+                "seconds": time.perf_counter() - t0,
+                "attempts": attempts,
+            }
+        return summary
+
+
+def attempt_record(strategy: str, round_index: int, index: int, plan, attempt, objects_before: int) -> dict[str, Any]:
+    """One attempt as plain JSON-able data."""
+    record: dict[str, Any] = {
+        "strategy": strategy,
+        "round": int(round_index),
+        "index": int(index),
+        "objects": int(objects_before),
+        "executed": attempt is not None,
+        "fallback": list(plan.fallback),
+        "views": [asdict(v) for v in plan.views],
+        "plan_ms": float(plan.ms),
+    }
+    if attempt is None:
+        record.update(success=False, failure=None, no_grasp=True)
+        return record
+    record.update(asdict(attempt))
+    record["no_grasp"] = False
+    record["grasp_ms"] = float(attempt.seconds * 1e3)
+    return record

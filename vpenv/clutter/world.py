@@ -1,0 +1,310 @@
+"""The clutter world: a pile on the table, the Panda with its wrist camera, the error model.
+
+One :class:`ClutterWorld` is one round's world (docs/DESIGN.md section 11): a fresh
+:class:`~vpenv.sim.Scene` with the table, a :class:`~vpenv.robot.PandaArm` at the table's -x edge,
+its :class:`~vpenv.robot.Reachability` and :class:`~vpenv.robot.GraspExecutor`, a
+:class:`~vpenv.sim.pile.Pile` poured from the round's seed, and the round's
+:class:`~vpenv.robot.RoundErrors`. It does what a robot does, with what a real robot cannot:
+
+* :meth:`look`: the wrist camera at commanded joints ``q`` renders from its *true* pose
+  (``FK(q - bias) @ mount @ E``) and perception places the points with the *believed* pose
+  (``FK(q) @ mount``), so the error model misregisters the cloud as on a real robot.
+* :meth:`execute`: the grasp is planned on the nominal kinematics and executed in physics with
+  the true ones (:meth:`GraspExecutor.execute`); the failure is then attributed exactly
+  (:func:`attribute_failure`), and the pile is updated (a lifted object is removed, a failed
+  trial leaves the objects where physics put them, then the pile settles again).
+* :meth:`ground_truth`: the clutter mesh labels of the pile as it is now (the Panda hand).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from vpenv.geometry import invert_pose
+from vpenv.grasp.clutter_truth import NO_OBJECT, SEVERAL_OBJECTS, ClutterGroundTruth
+from vpenv.grasp.grasps import GraspSet
+from vpenv.perception.cloud import scene_cloud
+from vpenv.pointcloud import PointCloud
+from vpenv.robot import PANDA_HAND, ErrorModel, GraspExecutor, GraspOutcome, PandaArm, Reachability, RoundErrors
+from vpenv.sim import Scene
+from vpenv.sim.pile import Pile, PileParams
+
+FloatArray = NDArray[np.float64]
+
+#: Failure types of Table III (``None`` for a success).
+FAILURE_TYPES = ("fk", "grasp", "other")
+#: What an ``other`` failure was.
+OTHER_CAUSES = ("approach", "knocked", "slip")
+#: Planning refusals of :class:`GraspExecutor` (nothing moved).
+PLANNING_CAUSES = ("unreachable_grasp", "unreachable_pregrasp", "path_collision", "approach_collision")
+#: An object that moved this far (m) in a failed trial without being lifted was knocked.
+KNOCKED_DISTANCE = 0.02
+
+
+@dataclass(frozen=True)
+class View:
+    """One wrist-camera view: where the arm stood and what perception made of it.
+
+    Attributes:
+        joints: ``(7,)`` commanded arm joints.
+        believed: ``(4, 4)`` camera pose perception assumes (nominal kinematics).
+        true: ``(4, 4)`` camera pose the image was rendered from.
+        cloud: the object points in the believed world frame (table removed).
+        transform: ``believed @ inv(true)``: maps true world points to where perception puts them.
+    """
+
+    joints: FloatArray
+    believed: FloatArray
+    true: FloatArray
+    cloud: PointCloud
+    transform: FloatArray
+
+    @property
+    def position(self) -> FloatArray:
+        """Believed camera position."""
+        return self.believed[:3, 3].copy()
+
+
+@dataclass
+class Attempt:
+    """One executed grasp and its exact attribution.
+
+    Attributes:
+        success: an object came up between the fingers.
+        failure: ``None``, or one of :data:`FAILURE_TYPES`.
+        other: for ``other`` failures, one of :data:`OTHER_CAUSES`.
+        cause: the executor's cause (:data:`vpenv.robot.CAUSES`).
+        intended_true: the planned grasp is true on the meshes once the view's misregistration
+            is undone (what the detector meant is a good grasp).
+        executed_true: the pose the hand truly reached is a true grasp.
+        object: name of the object between the fingers of the intended grasp (``""``: none or
+            several).
+        held: name of the object lifted (``""``: none).
+        position_error, angle_error: executed against intended grasp (m, rad).
+        knocked: names of the other objects that moved more than :data:`KNOCKED_DISTANCE`.
+        lost: objects that left the workspace when the pile settled after the attempt.
+        seconds: wall time of planning and execution.
+    """
+
+    success: bool
+    failure: str | None
+    other: str | None
+    cause: str
+    intended_true: bool
+    executed_true: bool
+    object: str
+    held: str
+    position_error: float
+    angle_error: float
+    knocked: list[str] = field(default_factory=list)
+    lost: list[str] = field(default_factory=list)
+    seconds: float = 0.0
+
+
+def attribute_failure(
+    outcome: GraspOutcome, success: bool, intended_true: bool, executed_true: bool, knocked: bool
+) -> tuple[str | None, str | None]:
+    """``(failure, other)`` of one trial, in this order of tests:
+
+    1. success (an object came up between the fingers): ``(None, None)``;
+    2. the planner refused (approach or path in collision; nothing moved): ``("other", "approach")``;
+    3. the intended grasp is false on the meshes (a detection error): ``("grasp", None)``;
+    4. it is true, but the pose the hand truly reached is not (kinematics and calibration
+       moved it): ``("fk", None)``;
+    5. both are true: ``("other", "knocked")`` when another object was pushed more than
+       :data:`KNOCKED_DISTANCE`, else ``("other", "slip")`` (the object slipped or was pushed
+       out of the closing hand: what the mesh label's friction cone did not predict).
+    """
+    if success:
+        return None, None
+    if outcome.cause in PLANNING_CAUSES:
+        return "other", "approach"
+    if not intended_true:
+        return "grasp", None
+    if not executed_true:
+        return "fk", None
+    return "other", ("knocked" if knocked else "slip")
+
+
+class ClutterWorld:
+    """One round's world (module docstring).
+
+    Args:
+        pool: the pile's object pool (:func:`vpenv.sim.pile.pile_pool`).
+        pile_params: :class:`PileParams` (objects per round, layout, ...).
+        errors: the round's :class:`RoundErrors` (default none).
+        camera: the wrist camera (:class:`~vpenv.sim.DepthCamera`); the arm uses its intrinsics.
+    """
+
+    def __init__(self, pool, pile_params: PileParams, errors: RoundErrors | None = None, camera=None) -> None:
+        from vpenv.sim import DepthCamera
+
+        self.camera = DepthCamera() if camera is None else camera
+        self.errors = RoundErrors.none() if errors is None else errors
+        self.scene = Scene()
+        try:
+            self.arm = PandaArm(self.scene, intrinsics=self.camera.intrinsics)
+            self.arm.show(False)
+            self.reach = Reachability(self.arm)
+            self.executor = GraspExecutor(self.arm, self.reach)
+            self.pile = Pile(self.scene, pool, pile_params)
+            self._truth: tuple[int, ClutterGroundTruth] | None = None
+        except BaseException:
+            self.scene.close()
+            raise
+
+    # -- lifecycle -----------------------------------------------------------------------------
+    def pour(self, seed: int) -> None:
+        """Pour the round's pile (the same ``seed`` gives the same pile)."""
+        self.pile.pour(seed)
+        self.arm.set_joints(self.arm.ready)
+        self.reach.clear_cache()
+
+    def close(self) -> None:
+        self.pile.close()
+        self.scene.close()
+
+    def __enter__(self) -> ClutterWorld:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    # -- queries -------------------------------------------------------------------------------
+    @property
+    def objects(self):
+        """The pile's objects still on the table."""
+        return self.pile.objects
+
+    def pile_centre(self) -> FloatArray:
+        """Mean of the remaining objects' bounding-box centres (the table centre when empty)."""
+        if not self.objects:
+            return np.array([*self.pile.params.centre, 0.0])
+        return np.mean([o.mesh_world.bounds.mean(axis=0) for o in self.objects], axis=0)
+
+    def ground_truth(self) -> ClutterGroundTruth:
+        """Clutter labels of the pile as it is now, for the Panda hand (cached per scene revision)."""
+        revision = self.scene.revision
+        if self._truth is None or self._truth[0] != revision:
+            objects = self.objects
+            truth = ClutterGroundTruth.from_meshes(
+                [o.model.mesh for o in objects], [o.pose for o in objects], PANDA_HAND
+            )
+            self._truth = (revision, truth)
+        return self._truth[1]
+
+    def object_between(self, truth: ClutterGroundTruth, pose: FloatArray) -> tuple[bool, str]:
+        """``(label, name of the object between the fingers or "")`` of one grasp pose."""
+        details = truth.label_details(GraspSet(np.asarray(pose, dtype=np.float64)[None], np.zeros(1)))
+        index = int(details.between[0])
+        name = "" if index in (NO_OBJECT, SEVERAL_OBJECTS) else self.objects[index].model.name
+        return bool(details.label[0]), name
+
+    def grasped_object(self, pose: FloatArray, view: View | None = None):
+        """The pile object between the fingers of ``pose`` (a pose in ``view``'s believed frame;
+        world when ``view`` is ``None``), or ``None`` (none or several). The simulator's stand-in
+        for what a robot does with its cloud: the points between the fingers are the object to
+        grasp, not an obstacle."""
+        pose = np.asarray(pose, dtype=np.float64).reshape(4, 4)
+        if view is not None:
+            pose = invert_pose(view.transform) @ pose
+        details = self.ground_truth().label_details(GraspSet(pose[None], np.zeros(1)))
+        index = int(details.between[0])
+        return self.objects[index] if index >= 0 else None
+
+    def plannable(self, pose: FloatArray, view: View | None = None) -> bool:
+        """The executor can plan ``pose`` from the arm's current joints (grasp IK, the pre-grasp,
+        the path and the approach collision-free: :meth:`GraspExecutor.plan`), the object between
+        its fingers (:meth:`grasped_object`) not counted as an obstacle of the grasp itself."""
+        pose = np.asarray(pose, dtype=np.float64).reshape(4, 4)
+        target = self.grasped_object(pose, view)
+        ignore = () if target is None else (target.body_id,)
+        if not self.reach.grasp(pose, ignore=ignore).reachable:  # cached and cheap: IK first
+            return False
+        return self.executor.plan(pose, target)[0] == "ok"
+
+    # -- perception ----------------------------------------------------------------------------
+    def look(self, joints: FloatArray, rng: np.random.Generator, centre=None, radius=None) -> View:
+        """The wrist camera's view with the arm at commanded ``joints`` (module docstring)."""
+        joints = np.asarray(joints, dtype=np.float64).reshape(7)
+        believed = self.errors.believed_camera_pose(self.arm, joints)
+        true = self.errors.true_camera_pose(self.arm, joints)
+        image = self.camera.render_pose(self.scene, true, rng, placed=believed)
+        cloud = scene_cloud(image, self.scene, centre, radius)
+        self.arm.set_joints(joints)
+        return View(joints, believed, true, cloud, believed @ invert_pose(true))
+
+    # -- action --------------------------------------------------------------------------------
+    def execute(self, grasp: FloatArray, view: View) -> Attempt:
+        """Execute ``grasp`` (a pose in ``view``'s believed frame) from the arm's current pose;
+        attribute the outcome and update the pile (module docstring)."""
+        grasp = np.asarray(grasp, dtype=np.float64).reshape(4, 4)
+        truth = self.ground_truth()
+        names = {o.body_id: o.model.name for o in self.objects}
+        start = {o.body_id: o.pose[:3, 3].copy() for o in self.objects}
+        target = self.grasped_object(grasp, view)
+        outcome = self.executor.execute(grasp, target=target, errors=self.errors)
+        success = outcome.held is not None  # any object lifted between the fingers counts
+        planned = outcome.planned
+        intended = invert_pose(view.transform) @ planned
+        intended_true, name = self.object_between(truth, intended)
+        executed_true = False
+        position_error = angle_error = float("nan")
+        if outcome.executed is not None:
+            executed_true = self.object_between(truth, outcome.executed)[0]
+            position_error = float(np.linalg.norm(outcome.executed[:3, 3] - intended[:3, 3]))
+            cos = (np.trace(outcome.executed[:3, :3].T @ intended[:3, :3]) - 1.0) / 2.0
+            angle_error = float(np.arccos(np.clip(cos, -1.0, 1.0)))
+        knocked = [
+            names[body]
+            for body, pose in outcome.object_poses.items()
+            if body != outcome.held and np.linalg.norm(pose[:3, 3] - start[body]) > KNOCKED_DISTANCE
+        ]
+        failure, other = attribute_failure(outcome, success, intended_true, executed_true, bool(knocked))
+        held = names.get(outcome.held, "") if outcome.held is not None else ""
+        lost_before = len(self.pile.round.lost)
+        for placed in list(self.objects):  # leave every object where the trial's physics put it
+            pose = outcome.object_poses.get(placed.body_id)
+            if pose is not None:
+                self.scene.move_object(placed, pose)
+        if success:
+            self.pile.remove(outcome.held, settle=False)
+        if self.objects and outcome.object_poses:
+            self.pile.resettle()
+        self.reach.clear_cache()
+        return Attempt(
+            success=success,
+            failure=failure,
+            other=other,
+            cause=outcome.cause,
+            intended_true=intended_true,
+            executed_true=executed_true,
+            object=name,
+            held=held,
+            position_error=position_error,
+            angle_error=angle_error,
+            knocked=knocked,
+            lost=list(self.pile.round.lost[lost_before:]),
+            seconds=float(outcome.seconds),
+        )
+
+
+def round_errors(preset: str, seed: int, round_index: int) -> RoundErrors:
+    """Round ``round_index``'s error (the same for every strategy: a paired design)."""
+    return ErrorModel(preset, seed).round(round_index)
+
+
+__all__ = [
+    "FAILURE_TYPES",
+    "KNOCKED_DISTANCE",
+    "OTHER_CAUSES",
+    "PLANNING_CAUSES",
+    "Attempt",
+    "ClutterWorld",
+    "View",
+    "attribute_failure",
+    "round_errors",
+]
