@@ -12,7 +12,10 @@ map, the pile's object pool) and :meth:`ClutterSession.run_round` plays one roun
   the same for every strategy up to the views that differ;
 * the round ends when the pile is cleared, when the same failure type happens on the same
   object ``max_same_failures`` (3) times in a row, when ``max_empty`` (3) attempts in a row find
-  no grasp, or after ``max_attempts`` grasps (default ``3 * num_objects``).
+  no grasp, or after ``max_attempts`` grasps (default ``3 * num_objects``); with
+  ``max_failures_in_row`` set (the VGN/GIGA protocol: 2), also after that many failed grasps in a
+  row, whatever their types and objects (an attempt that finds no grasp neither breaks nor
+  extends the run).
 
 Every attempt is recorded (:func:`attempt_record`): strategy, round, index, outcome, failure
 type, the views and their timings. Only attempts that executed a grasp count in Table II.
@@ -49,6 +52,8 @@ class ClutterConfig:
         max_attempts: grasps per round at most (``None``: ``3 * num_objects``).
         max_same_failures, max_empty: the stop rules.
         strategy: :class:`StrategyParams`.
+        max_failures_in_row: end a round after this many failed grasps in a row (any type, any
+            object; ``None``: no such rule). The VGN/GIGA clutter-removal protocol uses 2.
     """
 
     num_objects: int = 10
@@ -64,6 +69,7 @@ class ClutterConfig:
     max_same_failures: int = 3
     max_empty: int = 3
     strategy: StrategyParams = field(default_factory=StrategyParams)
+    max_failures_in_row: int | None = None
 
     def __post_init__(self) -> None:
         if self.error not in ERROR_PRESETS:
@@ -78,6 +84,9 @@ class ClutterConfig:
             raise ValueError(f"a pile of {self.num_objects} objects needs a pool of at least that many")
         if self.max_attempts is not None and (int(self.max_attempts) != self.max_attempts or self.max_attempts < 1):
             raise ValueError(f"max_attempts must be a positive integer or None, got {self.max_attempts!r}")
+        n = self.max_failures_in_row
+        if n is not None and (isinstance(n, bool) or int(n) != n or n < 1):
+            raise ValueError(f"max_failures_in_row must be a positive integer or None, got {n!r}")
 
     @property
     def attempts_cap(self) -> int:
@@ -137,6 +146,7 @@ class ClutterSession:
             poured = len(world.objects)
             streak: tuple[str, str, int] = ("", "", 0)
             empty = 0
+            failures_in_row = 0
             stop = "cleared"
             index = 0
             while True:
@@ -163,11 +173,16 @@ class ClutterSession:
                 empty = 0
                 if attempt.success:
                     streak = ("", "", 0)
+                    failures_in_row = 0
                     continue
                 key = (attempt.failure or "", attempt.object)
                 streak = (*key, streak[2] + 1) if streak[:2] == key else (*key, 1)
                 if streak[2] >= c.max_same_failures:
                     stop = "same_failure"
+                    break
+                failures_in_row += 1
+                if c.max_failures_in_row is not None and failures_in_row >= c.max_failures_in_row:
+                    stop = "failures_in_row"
                     break
             pile = world.pile.round
             summary = {

@@ -11,7 +11,8 @@ A strategy is a sequence of views, always starting with view 1 (:data:`STRATEGIE
 The exact rules (all distances in metres, angles in degrees; :class:`StrategyParams`):
 
 * **View 1.** ``first_view="fixed"`` (the VGN/GIGA protocol's fixed side view): the camera
-  ``first_distance`` from the pile centre at azimuth ``fixed_azimuth_deg`` (180: the robot's
+  ``first_distance`` from the pour centre on the table (where the pile was poured; it does not
+  follow the pile) at azimuth ``fixed_azimuth_deg`` (180: the robot's
   side) and elevation ``fixed_elevation_deg`` (45), or no view when the arm cannot reach it.
   ``"random"`` (the paper): directions drawn uniformly on the spherical cap of elevations
   ``[first_min_elevation, 90]`` around the pile centre (the mean of the remaining objects'
@@ -191,7 +192,8 @@ class StrategyRunner:
         """View 1 (module docstring)."""
         p = self.params
         centre = world.pile_centre()
-        if p.first_view == "fixed":
+        if p.first_view == "fixed":  # a camera that stays put: it looks at the pour centre
+            centre = np.array([*world.pile.params.centre, 0.0])
             azimuth, elevation = math.radians(p.fixed_azimuth_deg), math.radians(p.fixed_elevation_deg)
             direction = np.array([math.cos(elevation) * math.cos(azimuth), math.cos(elevation) * math.sin(azimuth)])
             position = centre + p.first_distance * np.array([*direction, math.sin(elevation)])

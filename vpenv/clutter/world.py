@@ -258,10 +258,11 @@ class ClutterWorld:
             position_error = float(np.linalg.norm(outcome.executed[:3, 3] - intended[:3, 3]))
             cos = (np.trace(outcome.executed[:3, :3].T @ intended[:3, :3]) - 1.0) / 2.0
             angle_error = float(np.arccos(np.clip(cos, -1.0, 1.0)))
+        aimed = None if target is None else target.body_id  # the target itself moving is no knock
         knocked = [
             names[body]
             for body, pose in outcome.object_poses.items()
-            if body != outcome.held and np.linalg.norm(pose[:3, 3] - start[body]) > KNOCKED_DISTANCE
+            if body not in (outcome.held, aimed) and np.linalg.norm(pose[:3, 3] - start[body]) > KNOCKED_DISTANCE
         ]
         failure, other = attribute_failure(outcome, success, intended_true, executed_true, bool(knocked))
         held = names.get(outcome.held, "") if outcome.held is not None else ""

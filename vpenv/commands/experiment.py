@@ -1,4 +1,5 @@
-"""``vpenv experiment offline``: the paper's offline comparison (Table I, Figs. 4-6)."""
+"""``vpenv experiment offline``: the paper's offline comparison (Table I, Figs. 4-6);
+``vpenv experiment clutter``: its robot experiment in clutter (Sec. VI, Tables II-III)."""
 
 from __future__ import annotations
 
@@ -7,6 +8,7 @@ import shlex
 import sys
 
 from vpenv.commands._args import (
+    add_detector_argument,
     add_engine_arguments,
     add_split_argument,
     add_view_arguments,
@@ -17,11 +19,20 @@ from vpenv.commands._args import (
 )
 
 NAME = "experiment"
-HELP = "the paper's experiments: `offline` runs Table I and Figs. 4-6 on the test split"
+HELP = "the paper's experiments: `offline` runs Table I and Figs. 4-6 on the test split; `clutter` Tables II-III"
 DESCRIPTION = (
     "offline: run random, head-on, smart, accuracy-map and oracle on the same seeded episodes of the test "
     "split of boxes and of cylinders; write Table I beside the paper's, Figs. 4 (maps), 5 and 6 (score "
     "histograms, top-n accuracy), results.json and report.md into OUT."
+)
+CLUTTER_DESCRIPTION = (
+    "clutter: clear piles with the Panda in simulation using the viewing strategies 1-2-3, 1-2, 1-3 and 1 "
+    "(paper Sec. VI) on the same seeded rounds; write Tables II (success rate, Wilson 95% CI) and III "
+    "(failures by type) beside the paper's, results.json, attempts.jsonl, rounds.jsonl, tables.md, plots and "
+    "report.md into OUT. Several --error presets = an error sweep: one sub-folder per preset, plus sweep.png / "
+    "sweep.md. --protocol vgn-pile / vgn-packed: the VGN/GIGA clutter-removal protocol (5 objects, fixed side "
+    "view; strategies fixed and smart; stop after 2 failed grasps in a row or no detection), GSR and DR beside "
+    "GIGA's table."
 )
 
 
@@ -54,11 +65,171 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--detector, build its maps with `vpenv maps build --detector SPEC` and give them here and as smart:FILE)",
     )
     off.add_argument("--no-progress", action="store_true", help="no progress bars")
+    add_clutter_arguments(sub)
+
+
+def add_clutter_arguments(sub) -> None:
+    """The ``clutter`` subcommand's parser (:data:`CLUTTER_DESCRIPTION`)."""
+    from vpenv.noise_names import NOISE_MODELS
+
+    cl = sub.add_parser("clutter", help="Tables II-III (paper Sec. VI) in simulation", description=CLUTTER_DESCRIPTION)
+    cl.add_argument(
+        "--protocol",
+        default="paper",
+        choices=["paper", "vgn-pile", "vgn-packed"],
+        help="paper (default: 10 objects of 25, random first view) or the VGN/GIGA clutter-removal protocol",
+    )
+    cl.add_argument(
+        "--strategies",
+        default=None,
+        help="comma-separated strategies (default: 1-2-3,1-2,1-3,1; with a vgn protocol fixed,smart)",
+    )
+    cl.add_argument("--rounds", type=int, default=None, help="rounds per strategy (default: paper 20, vgn 100)")
+    cl.add_argument("--seed", type=int, default=0, help="seeds the piles, errors and attempts (default: 0)")
+    cl.add_argument(
+        "--error",
+        default="medium",
+        help="kinematic/camera-mount error preset: none, small, medium, large (default: medium); "
+        "several, comma-separated, = an error sweep",
+    )
+    cl.add_argument("--out", required=True, help="output folder")
+    cl.add_argument("--workers", type=int, default=1, help="worker processes, or Ray tasks at once (default: 1)")
+    add_engine_arguments(cl)
+    cl.add_argument("--objects", type=int, default=None, help="objects per pile (default: paper 10, vgn 5)")
+    cl.add_argument("--pool", type=int, default=25, help="objects the piles are drawn from (default: 25)")
+    cl.add_argument(
+        "--layout", default=None, choices=["pile", "packed"], help="pile layout (default: pile; vgn: the protocol's)"
+    )
+    cl.add_argument(
+        "--noise", default="none", choices=list(NOISE_MODELS), help="wrist camera depth noise (default: none)"
+    )
+    add_detector_argument(cl)
+    cl.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def run_clutter_command(args: argparse.Namespace) -> int:
+    """``vpenv experiment clutter``: the rounds, the outputs, the sweep and the report; prints the tables."""
+    import time
+    from pathlib import Path
+
+    from vpenv.experiments.clutter import run_clutter
+    from vpenv.experiments.clutter_report import (
+        PROTOCOLS,
+        protocol_config,
+        runner_strategies,
+        sweep,
+        table2_markdown,
+        table3_markdown,
+        vgn_table_markdown,
+        write_outputs,
+        write_report,
+    )
+
+    prog = "vpenv experiment clutter"
+    error = detector_error(args.detector)
+    if error:
+        print(f"{prog}: error: {error}", file=sys.stderr)
+        return 2
+    proto = PROTOCOLS[args.protocol]
+    names = (
+        list(proto.strategies)
+        if args.strategies is None
+        else [s.strip() for s in args.strategies.split(",") if s.strip()]
+    )
+    presets = list(dict.fromkeys(p.strip() for p in args.error.split(",") if p.strip()))
+    rounds = proto.rounds if args.rounds is None else args.rounds
+    try:
+        runners = runner_strategies(args.protocol, names)
+        if not presets:
+            raise ValueError("--error needs at least one preset")
+        if isinstance(rounds, bool) or rounds < 1:
+            raise ValueError(f"--rounds must be >= 1, got {rounds}")
+        configs = {
+            p: protocol_config(
+                args.protocol,
+                error=p,
+                seed=args.seed,
+                num_objects=args.objects,
+                pool_size=args.pool,
+                layout=args.layout,
+                noise=args.noise,
+                detector=args.detector,
+            )
+            for p in presets
+        }
+    except ValueError as exc:
+        print(f"{prog}: error: {exc}", file=sys.stderr)
+        return 2
+    command = (
+        f"{prog} --protocol {args.protocol} --strategies {','.join(names)} --rounds {rounds} --seed {args.seed} "
+        f"--error {','.join(presets)} --workers {args.workers} --out {shlex.quote(args.out)}"
+        + (f" --objects {args.objects}" if args.objects is not None else "")
+        + (f" --pool {args.pool}" if args.pool != 25 else "")
+        + (f" --layout {args.layout}" if args.layout else "")
+        + (f" --noise {args.noise}" if args.noise != "none" else "")
+        + (f" --detector {shlex.quote(args.detector)}" if args.detector != "gpd" else "")
+        + (f" --engine {args.engine}" if args.engine != "local" else "")
+        + (f" --address {shlex.quote(args.address)}" if args.address else "")
+    )
+    engine = engine_from_args(args, prog)
+    if engine is None:
+        return 2
+    out = Path(args.out)
+    dirs: dict[str, Path] = {}
+    results: dict[str, dict] = {}
+    try:
+        with engine:
+            for p, config in configs.items():
+                t0 = time.perf_counter()
+                records = run_clutter(
+                    config, runners, rounds, engine=engine, workers=args.workers, progress=not args.no_progress
+                )
+                dirs[p] = out if len(presets) == 1 else out / p
+                run = {"command": command, "engine": engine.name, "workers": int(engine.workers)}
+                results[p] = write_outputs(
+                    records,
+                    config,
+                    dirs[p],
+                    protocol_name=args.protocol,
+                    strategies=names,
+                    run=run,
+                    wall_seconds=time.perf_counter() - t0,
+                )
+    except (ValueError, ImportError, TypeError) as exc:
+        print(f"{prog}: error: {exc}", file=sys.stderr)
+        return 2
+    sweep_info = sweep(results, out) if len(presets) > 1 else None
+    report = write_report(
+        out / "report.md", list(dirs.values()), command=command, sweep_dir=out if sweep_info else None
+    )
+    for p, res in results.items():
+        print(f"\n## error {p}\n")
+        if args.protocol == "paper":
+            print("Table II\n")
+            print(table2_markdown(res))
+            print("\nTable III\n")
+            print(table3_markdown(res))
+        else:
+            print(vgn_table_markdown([res]))
+            print()
+            print(table3_markdown(res))
+    if sweep_info is not None:
+        print("\n## error sweep\n")
+        print(sweep_info["table"])
+    print(
+        f"\nwrote {report}, results.json, attempts.jsonl, tables.md and plots"
+        + (" per preset" if len(presets) > 1 else "")
+    )
+    return 0
 
 
 def run(args: argparse.Namespace) -> int:
+    if getattr(args, "experiment", None) == "clutter":
+        return run_clutter_command(args)
     if getattr(args, "experiment", None) != "offline":
-        print("usage: vpenv experiment offline --out DIR [...] (see vpenv experiment --help)", file=sys.stderr)
+        print(
+            "usage: vpenv experiment {offline,clutter} --out DIR [...] (see vpenv experiment --help)", file=sys.stderr
+        )
         return 2
     from vpenv.experiments.offline import run_offline, table1_markdown
 
