@@ -28,6 +28,12 @@ def test_shapes_and_channel_variants():
     assert small.shape == (1, 12, 20, 20)
 
 
+def test_command_line_channel_choices_are_the_image_variants():
+    from vpenv.commands._args import CHANNEL_VARIANTS
+
+    assert CHANNEL_VARIANTS == images_module.CHANNEL_VARIANTS
+
+
 def test_variants_are_slices_of_the_15_channel_image():
     rng = np.random.default_rng(3)
     cloud = _plane_cloud()

@@ -17,6 +17,13 @@ def box_view():
     return view_cloud(box_mesh(), CAMERA, [0.0, 0.0, 0.09], width=160, height=120)
 
 
+def _search(sampler, cloud, seed):
+    """What ``sampler.sample`` searches in the box view's ROI, with each grasp's sample and
+    orientation index and the local frames."""
+    points, normals = sampler.preprocess(cloud, [0.0, 0.0, 0.12], 0.08)
+    return sampler.search(points, normals, sampler.draw_samples(points, np.random.default_rng(seed)))
+
+
 def _reference_search(hand, params, points, frames):
     """Straightforward per-sample, per-orientation GPD hand search (slow, for comparison)."""
     fs = np.linspace(0.0, hand.outer_diameter - hand.finger_width, params.num_finger_placements)
@@ -109,8 +116,10 @@ def test_vectorised_search_matches_reference(box_view, axis):
 
 def test_box_view_gives_many_valid_candidates(box_view):
     sampler = CandidateSampler()
-    result = sampler.sample_with_info(box_view, np.random.default_rng(0), centre=[0.0, 0.0, 0.12], radius=0.08)
+    result = _search(sampler, box_view, 0)
     grasps = result.grasps
+    same = sampler.sample(box_view, np.random.default_rng(0), centre=[0.0, 0.0, 0.12], radius=0.08)
+    np.testing.assert_array_equal(same.poses, grasps.poses)  # sample = preprocess, draw_samples, search
     assert len(grasps) > 150  # 200 samples x 8 orientations
     rot = grasps.poses[:, :3, :3]
     np.testing.assert_allclose(np.einsum("nji,njk->nik", rot, rot), np.broadcast_to(np.eye(3), rot.shape), atol=1e-9)
@@ -146,13 +155,8 @@ def test_same_seed_same_candidates(box_view):
 
 
 def test_normal_and_curvature_axes_give_different_candidates(box_view):
-    kw = dict(centre=[0.0, 0.0, 0.12], radius=0.08)
-    curv = CandidateSampler(params=SamplerParams(hand_axis="curvature")).sample_with_info(
-        box_view, np.random.default_rng(1), **kw
-    )
-    norm = CandidateSampler(params=SamplerParams(hand_axis="normal")).sample_with_info(
-        box_view, np.random.default_rng(1), **kw
-    )
+    curv = _search(CandidateSampler(params=SamplerParams(hand_axis="curvature")), box_view, 1)
+    norm = _search(CandidateSampler(params=SamplerParams(hand_axis="normal")), box_view, 1)
     np.testing.assert_array_equal(curv.frames.samples, norm.frames.samples)  # same samples
     assert len(curv.grasps) > 50 and len(norm.grasps) > 50
     # Same samples, different hands: about the normal the approach stays on -normal; about the
@@ -171,7 +175,7 @@ def test_normal_and_curvature_axes_give_different_candidates(box_view):
 
 def test_normal_axis_keeps_approach_antiparallel_to_normal(box_view):
     sampler = CandidateSampler(params=SamplerParams(hand_axis="normal"))
-    result = sampler.sample_with_info(box_view, np.random.default_rng(2), centre=[0.0, 0.0, 0.12], radius=0.08)
+    result = _search(sampler, box_view, 2)
     normals = result.frames.normals[result.sample_index]
     np.testing.assert_allclose(np.einsum("ij,ij->i", result.grasps.approaches, normals), -1.0, atol=1e-9)
 

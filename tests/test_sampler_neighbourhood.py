@@ -26,6 +26,13 @@ def scenes():
     return out
 
 
+def _search(sampler, cloud, look, seed, neighbourhood=None):
+    """What ``sampler.sample(cloud, default_rng(seed), look, ROI, neighbourhood)`` searches, with
+    each grasp's sample and orientation index and the local frames."""
+    points, normals = sampler.preprocess(cloud, look, ROI)
+    return sampler.search(points, normals, sampler.draw_samples(points, np.random.default_rng(seed)), neighbourhood)
+
+
 def _assert_same(fast, full, inside):
     np.testing.assert_array_equal(fast.grasps.poses, full.grasps.poses[inside])
     np.testing.assert_array_equal(fast.grasps.widths, full.grasps.widths[inside])
@@ -40,7 +47,7 @@ def test_neighbourhood_search_equals_full_search_then_filter(scenes, axis):
     checked = nonempty = 0
     for _name, _mesh, cloud, look in scenes:
         for seed in (0, 1):
-            full = sampler.sample_with_info(cloud, np.random.default_rng(seed), centre=look, radius=ROI)
+            full = _search(sampler, cloud, look, seed)
             assert len(full.grasps) > 20
             pick = np.random.default_rng(seed + 7).choice(len(full.grasps), 3, replace=False)
             targets = [(full.grasps.poses[i], 0.02, np.deg2rad(20.0)) for i in pick]
@@ -54,9 +61,7 @@ def test_neighbourhood_search_equals_full_search_then_filter(scenes, axis):
             for target, dist, angle in targets:
                 nb = TargetNeighbourhood(target, depth, dist, angle)
                 inside = neighbourhood_mask(target, full.grasps.poses, depth, dist, angle)
-                fast = sampler.sample_with_info(
-                    cloud, np.random.default_rng(seed), centre=look, radius=ROI, neighbourhood=nb
-                )
+                fast = _search(sampler, cloud, look, seed, nb)
                 _assert_same(fast, full, inside)
                 checked += 1
                 nonempty += int(inside.any())
@@ -70,7 +75,7 @@ def test_candidates_on_the_boundary_are_kept(scenes, axis):
     sampler = CandidateSampler(params=SamplerParams(hand_axis=axis))
     depth = sampler.hand.hand_depth
     _name, _mesh, cloud, look = scenes[0]
-    full = sampler.sample_with_info(cloud, np.random.default_rng(3), centre=look, radius=ROI)
+    full = _search(sampler, cloud, look, 3)
     poses = full.grasps.poses
     target = poses[len(poses) // 2]
     dist = np.linalg.norm(grasp_centre(poses, depth) - grasp_centre(target, depth), axis=1)
@@ -80,7 +85,7 @@ def test_candidates_on_the_boundary_are_kept(scenes, axis):
     nb = TargetNeighbourhood(target, depth, max(float(dist[edge]), 1e-6), max(float(angle[edge]), 1e-6))
     inside = nb.mask(full.grasps)
     assert inside[edge]
-    fast = sampler.sample_with_info(cloud, np.random.default_rng(3), centre=look, radius=ROI, neighbourhood=nb)
+    fast = _search(sampler, cloud, look, 3, nb)
     _assert_same(fast, full, inside)
 
 
@@ -89,7 +94,7 @@ def test_prefilter_is_conservative_and_prunes(scenes, axis):
     sampler = CandidateSampler(params=SamplerParams(hand_axis=axis))
     depth = sampler.hand.hand_depth
     for _name, _mesh, cloud, look in scenes:
-        full = sampler.sample_with_info(cloud, np.random.default_rng(5), centre=look, radius=ROI)
+        full = _search(sampler, cloud, look, 5)
         for i in (0, len(full.grasps) // 3, len(full.grasps) - 1):
             nb = TargetNeighbourhood(full.grasps.poses[i], depth)
             inside = nb.mask(full.grasps)
@@ -107,9 +112,9 @@ def test_prefilter_is_conservative_and_prunes(scenes, axis):
 def test_neighbourhood_result_frames_and_errors(scenes):
     sampler = CandidateSampler()
     _name, _mesh, cloud, look = scenes[0]
-    full = sampler.sample_with_info(cloud, np.random.default_rng(0), centre=look, radius=ROI)
+    full = _search(sampler, cloud, look, 0)
     nb = TargetNeighbourhood(full.grasps.poses[0], sampler.hand.hand_depth)
-    fast = sampler.sample_with_info(cloud, np.random.default_rng(0), centre=look, radius=ROI, neighbourhood=nb)
+    fast = _search(sampler, cloud, look, 0, nb)
     near = sampler.reachable_samples(full.frames.samples, nb)
     np.testing.assert_array_equal(fast.frames.normals[near], full.frames.normals[near])
     assert np.all(np.isnan(fast.frames.normals[~near]))

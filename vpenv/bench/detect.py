@@ -42,7 +42,7 @@ from pathlib import Path
 import numpy as np
 
 from vpenv.bench._output import write_figures
-from vpenv.commands._args import image_size
+from vpenv.commands._args import add_channels_argument, image_size
 from vpenv.grasp.precisions import PRECISION_NAMES
 from vpenv.timing import ms_since
 
@@ -64,13 +64,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--image-size", default="320x240", help="render WxH (scene mode; default: 320x240)")
     parser.add_argument("--distance", type=float, default=0.3, help="camera distance, m (default: 0.3)")
     parser.add_argument("--roi-radius", type=float, default=0.08, help="workspace ball, m (default: 0.08)")
-    parser.add_argument(
-        "--channels",
-        type=int,
-        default=None,
-        choices=[15, 12, 3],
-        help="classifier variant (default: the shipped default)",
-    )
+    add_channels_argument(parser, "--channels", "classifier variant (default: the shipped default)")
     parser.add_argument("--weights", default=None, help="classifier weights file (default: the shipped default)")
     parser.add_argument(
         "--precision",
@@ -392,6 +386,30 @@ def _stage_ms(t: dict) -> str:
     )
 
 
+#: The printed lines of a scene-mode detection (``full``, ``near_target``) and of an env-view
+#: variant (``prefilter``, ``full_search``), as :func:`_print_rows` fills them in.
+_MODE_LINES = (
+    "[{name}] samples {samples}, found {candidates_found:.0f}, scored {candidates_scored:.0f}, "
+    "valid {valid_candidates:.0f}, positives {positives:.0f} (TP {true_positives:.0f}); "
+    "{candidates_per_s:.0f} candidates/s",
+    "   ms: {stages}, detection {detection_ms:.1f}; (work)/render = {ratio_to_render:.2f}",
+)
+_VARIANT_LINES = (
+    "   {name}: ms {stages}; sum {sum_ms:.1f}; "
+    "sum/render {ratio_to_render_env:.2f} (env render), {ratio_to_render_scene:.2f} (with table); "
+    "{samples} samples, {scored} scored, {valid} valid, {positives} positives",
+)
+
+
+def _print_rows(section: dict, names: tuple[str, ...], lines: tuple[str, ...]) -> None:
+    """Print each of ``lines`` for each row ``section[name]``: the format fields are the row's
+    figures, ``name`` and ``stages`` (:func:`_stage_ms` of the row's ``timings_ms``)."""
+    for name in names:
+        row = section[name]
+        for line in lines:
+            print(line.format(name=name, stages=_stage_ms(row["timings_ms"]), **row))
+
+
 def run(args: argparse.Namespace) -> int:
     import torch
 
@@ -434,29 +452,13 @@ def run(args: argparse.Namespace) -> int:
             f"box view {s['scene']['image'][0]}x{s['scene']['image'][1]} from {s['scene']['distance_m']} m: render {s['render_ms']:.1f} ms, "
             f"cloud {s['cloud_ms']:.1f} ms ({s['cloud_points']} points); classifier {s['classifier_channels']} channels ({args.precision})"
         )
-        for mode in ("full", "near_target"):
-            m = s[mode]
-            print(
-                f"[{mode}] samples {m['samples']}, found {m['candidates_found']:.0f}, scored {m['candidates_scored']:.0f}, "
-                f"valid {m['valid_candidates']:.0f}, positives {m['positives']:.0f} (TP {m['true_positives']:.0f}); "
-                f"{m['candidates_per_s']:.0f} candidates/s"
-            )
-            print(
-                f"   ms: {_stage_ms(m['timings_ms'])}, detection {m['detection_ms']:.1f}; "
-                f"(work)/render = {m['ratio_to_render']:.2f}"
-            )
+        _print_rows(s, ("full", "near_target"), _MODE_LINES)
         e = s["env_view"]
         print(
             f"[env_view] render as the env does (no table) {e['render_env_ms']:.1f} ms, with the table {e['render_scene_ms']:.1f} ms, "
             f"ROI cloud {e['roi_cloud_ms']:.1f} ms; same candidates with and without the prefilter: {e['same_candidates']}"
         )
-        for variant in ("prefilter", "full_search"):
-            v = e[variant]
-            print(
-                f"   {variant}: ms {_stage_ms(v['timings_ms'])}; sum {v['sum_ms']:.1f}; "
-                f"sum/render {v['ratio_to_render_env']:.2f} (env render), {v['ratio_to_render_scene']:.2f} (with table); "
-                f"{v['samples']} samples, {v['scored']} scored, {v['valid']} valid, {v['positives']} positives"
-            )
+        _print_rows(e, ("prefilter", "full_search"), _VARIANT_LINES)
     if args.json:
         write_figures(args.json, results)
     return 0

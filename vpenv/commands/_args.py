@@ -38,6 +38,16 @@ def add_split_argument(parser: argparse.ArgumentParser, default: str, help: str)
     parser.add_argument("--split", default=default, choices=list(SPLITS), help=help)
 
 
+#: The classifier's channel variants (:data:`vpenv.grasp.images.CHANNEL_VARIANTS`; written out so
+#: that building a parser imports no detector code).
+CHANNEL_VARIANTS = (15, 12, 3)
+
+
+def add_channels_argument(parser: argparse.ArgumentParser, flag: str, help: str) -> None:
+    """``FLAG {15,12,3}`` (default ``None``): one classifier channel variant."""
+    parser.add_argument(flag, type=int, default=None, choices=list(CHANNEL_VARIANTS), help=help)
+
+
 def add_view_arguments(
     parser: argparse.ArgumentParser,
     sampler_help: str = "hand axis of the candidate search (default: curvature)",

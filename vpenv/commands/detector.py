@@ -11,7 +11,13 @@ import sys
 import time
 from pathlib import Path
 
-from vpenv.commands._args import add_engine_arguments, engine_from_args, image_size_option
+from vpenv.commands._args import (
+    CHANNEL_VARIANTS,
+    add_channels_argument,
+    add_engine_arguments,
+    engine_from_args,
+    image_size_option,
+)
 from vpenv.grasp.precisions import CALIBRATION_SAMPLES, PRECISION_NAMES
 from vpenv.noise_names import NOISE_MODELS
 from vpenv.options import option_values
@@ -43,7 +49,7 @@ def _channels(text: str) -> list[int]:
         values = [int(v) for v in text.split(",") if v.strip()]
     except ValueError as exc:
         raise argparse.ArgumentTypeError(f"channels must be a comma list of 15, 12, 3 (got {text!r})") from exc
-    if not values or any(v not in (15, 12, 3) for v in values):
+    if not values or any(v not in CHANNEL_VARIANTS for v in values):
         raise argparse.ArgumentTypeError(f"channels must be a comma list of 15, 12, 3 (got {text!r})")
     return values
 
@@ -118,13 +124,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         choices=["int8", "float16", "float32"],
         help="storage of the weights (default: int8)",
     )
-    t.add_argument(
-        "--default-channels",
-        type=int,
-        default=None,
-        choices=[15, 12, 3],
-        help="variant the default detector loads (card field)",
-    )
+    add_channels_argument(t, "--default-channels", "variant the default detector loads (card field)")
     t.add_argument("--seed", type=int, default=0)
     t.add_argument("--no-progress", action="store_true")
 

@@ -36,6 +36,21 @@ def rss_mb() -> float:
         return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
+def _counter(n: int, progress: bool, desc: str, unit: str):
+    """``range(n)``, behind a tqdm bar when ``progress``."""
+    iterator = range(n)
+    if progress:
+        from tqdm import tqdm
+
+        return tqdm(iterator, desc=desc, unit=unit)
+    return iterator
+
+
+def _rebuild_due(index: int, every: int) -> bool:
+    """Whether step or round ``index`` closes and rebuilds what it runs (every ``every``; never for 0)."""
+    return bool(every) and index > 0 and index % every == 0
+
+
 def soak(
     env_kwargs: Mapping[str, Any],
     steps: int,
@@ -68,14 +83,9 @@ def soak(
     obs, _ = env.reset(seed=seed)
     rss_start = rss_mb()
     step_ms = []
-    iterator = range(steps)
-    if progress:
-        from tqdm import tqdm
-
-        iterator = tqdm(iterator, desc="soak", unit="step")
     try:
-        for i in iterator:
-            if recreate_every and i and i % recreate_every == 0:
+        for i in _counter(steps, progress, "soak", "step"):
+            if _rebuild_due(i, recreate_every):
                 env.close()
                 env = ViewpointGraspEnv(**dict(env_kwargs))
                 obs, _ = env.reset(seed=seed + i)
@@ -147,14 +157,9 @@ def robot_soak(
     attempts = successes = 0
     rss_start, round_s = rss_mb(), []
     rss_peak = rss_start
-    iterator = range(rounds)
-    if progress:
-        from tqdm import tqdm
-
-        iterator = tqdm(iterator, desc="robot soak", unit="round")
     try:
-        for r in iterator:
-            if recreate_every and r and r % recreate_every == 0:
+        for r in _counter(rounds, progress, "robot soak", "round"):
+            if _rebuild_due(r, recreate_every):
                 pile.close()
                 scene.close()
                 scene, executor, pile = build()

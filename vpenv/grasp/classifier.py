@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import json
 import os
+from collections.abc import Callable
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -268,92 +269,6 @@ class GraspClassifier:
         return path
 
     @classmethod
-    def from_state(
-        cls,
-        state: Any,
-        source: str = "<state>",
-        channels: int | None = None,
-        image_size: int | None = None,
-        device: str | torch.device | None = "cpu",
-        batch_size: int = 64,
-        precision: str = "float32",
-    ) -> GraspClassifier:
-        """Build a classifier from the dict :meth:`state` makes, checking every field."""
-
-        def fail(problem: str) -> ValueError:
-            return ValueError(f"{source}: {problem}")
-
-        if not isinstance(state, dict):
-            raise fail(f"not a vpenv classifier file (top level is {type(state).__name__}, expected dict)")
-        if state.get("format") != FORMAT_NAME:
-            raise fail(f"not a vpenv classifier file (format {state.get('format')!r}, expected {FORMAT_NAME!r})")
-        if state.get("version") != FORMAT_VERSION:
-            raise fail(f"unsupported weights version {state.get('version')!r} (this vpenv reads {FORMAT_VERSION})")
-        for key in ("channels", "image_size", "mean", "std", "state_dict"):
-            if key not in state:
-                raise fail(f"missing field {key!r}")
-        file_channels, file_size = state["channels"], state["image_size"]
-        if not isinstance(file_channels, int) or not isinstance(file_size, int):
-            raise fail("channels and image_size must be integers")
-        if channels is not None and file_channels != channels:
-            raise fail(f"channel mismatch: file has {file_channels}-channel weights, {channels} requested")
-        if image_size is not None and file_size != image_size:
-            raise fail(f"image size mismatch: file has {file_size}x{file_size} weights, {image_size} requested")
-        try:
-            net = LeNet(file_channels, file_size)
-        except ValueError as exc:
-            raise fail(str(exc)) from exc
-        weights = state["state_dict"]
-        if not isinstance(weights, dict):
-            raise fail("state_dict is not a dict")
-        expected = net.state_dict()
-        missing = sorted(set(expected) - set(weights))
-        extra = sorted(set(weights) - set(expected))
-        if missing or extra:
-            raise fail(f"weights do not match LeNet (missing {missing}, unexpected {extra})")
-        scales = state.get("scales") or {}
-        if not isinstance(scales, dict):
-            raise fail("scales is not a dict")
-        restored: dict[str, torch.Tensor] = {}
-        for name, ref in expected.items():
-            value = weights[name]
-            if not isinstance(value, torch.Tensor):
-                raise fail(f"weight {name!r} is not a tensor")
-            if tuple(value.shape) != tuple(ref.shape):
-                raise fail(f"weight {name!r} has shape {tuple(value.shape)}, expected {tuple(ref.shape)}")
-            if value.dtype == torch.int8:
-                scale = scales.get(name)
-                if not isinstance(scale, torch.Tensor) or tuple(scale.shape) != (len(value),):
-                    raise fail(f"int8 weight {name!r} has no valid per-row scale")
-                value = value.float() * scale.float().reshape((-1,) + (1,) * (value.ndim - 1))
-            elif value.dtype not in (torch.float16, torch.float32):
-                raise fail(f"weight {name!r} has unsupported dtype {value.dtype}")
-            value = value.float()
-            if not torch.isfinite(value).all():
-                raise fail(f"weight {name!r} holds non-finite values")
-            restored[name] = value
-        net.load_state_dict(restored)
-        meta = state.get("meta") or {}
-        ranges = state.get("activation_ranges")
-        if ranges is not None:
-            try:
-                ranges = check_activation_ranges(ranges)
-            except ValueError as exc:
-                raise fail(str(exc)) from exc
-        try:
-            mean, std = float(state["mean"]), float(state["std"])
-            if not (np.isfinite(mean) and std > 0 and np.isfinite(std)):
-                raise ValueError(f"mean {mean}, std {std}")
-        except (TypeError, ValueError) as exc:
-            raise fail(f"bad normalisation: {exc}") from exc
-        try:
-            return cls(
-                net, mean, std, device, batch_size, meta=dict(meta), precision=precision, activation_ranges=ranges
-            )
-        except ValueError as exc:
-            raise fail(str(exc)) from exc
-
-    @classmethod
     def load(
         cls,
         path: str | os.PathLike,
@@ -363,7 +278,8 @@ class GraspClassifier:
         batch_size: int = 64,
         precision: str = "float32",
     ) -> GraspClassifier:
-        """Read a weights file with ``torch.load(weights_only=True)``.
+        """Read a weights file with ``torch.load(weights_only=True)``, checking every field of the
+        dict :meth:`state` makes.
 
         Raises:
             ValueError: naming the file, if it is missing, truncated, corrupt, of another
@@ -376,12 +292,93 @@ class GraspClassifier:
             state = torch.load(path, map_location="cpu", weights_only=True)
         except Exception as exc:  # torch raises RuntimeError/UnpicklingError/EOFError/... on bad files
             raise ValueError(f"{path}: cannot read classifier weights (corrupt or truncated file: {exc})") from exc
-        return cls.from_state(state, str(path), channels, image_size, device, batch_size, precision)
+
+        def fail(problem: str) -> ValueError:
+            return ValueError(f"{path}: {problem}")
+
+        net, mean, std, ranges = _restore(state, fail, channels, image_size)
+        meta = state.get("meta") or {}
+        try:
+            return cls(
+                net, mean, std, device, batch_size, meta=dict(meta), precision=precision, activation_ranges=ranges
+            )
+        except ValueError as exc:
+            raise fail(str(exc)) from exc
 
 
 def default_weights_path(channels: int) -> Path:
     """Path of the shipped weights for a channel variant (may not exist)."""
     return Path(str(resources.files("vpenv") / "assets" / weights_file_name(channels)))
+
+
+def _restore(
+    state: Any, fail: Callable[[str], ValueError], channels: int | None, image_size: int | None
+) -> tuple[LeNet, float, float, dict[str, list[float]] | None]:
+    """The network (weights restored to float32), normalisation and activation ranges of a
+    weights file's dict, every field checked (``fail(problem)`` is raised for the first bad one)."""
+    if not isinstance(state, dict):
+        raise fail(f"not a vpenv classifier file (top level is {type(state).__name__}, expected dict)")
+    if state.get("format") != FORMAT_NAME:
+        raise fail(f"not a vpenv classifier file (format {state.get('format')!r}, expected {FORMAT_NAME!r})")
+    if state.get("version") != FORMAT_VERSION:
+        raise fail(f"unsupported weights version {state.get('version')!r} (this vpenv reads {FORMAT_VERSION})")
+    for key in ("channels", "image_size", "mean", "std", "state_dict"):
+        if key not in state:
+            raise fail(f"missing field {key!r}")
+    file_channels, file_size = state["channels"], state["image_size"]
+    if not isinstance(file_channels, int) or not isinstance(file_size, int):
+        raise fail("channels and image_size must be integers")
+    if channels is not None and file_channels != channels:
+        raise fail(f"channel mismatch: file has {file_channels}-channel weights, {channels} requested")
+    if image_size is not None and file_size != image_size:
+        raise fail(f"image size mismatch: file has {file_size}x{file_size} weights, {image_size} requested")
+    try:
+        net = LeNet(file_channels, file_size)
+    except ValueError as exc:
+        raise fail(str(exc)) from exc
+    weights = state["state_dict"]
+    if not isinstance(weights, dict):
+        raise fail("state_dict is not a dict")
+    expected = net.state_dict()
+    missing = sorted(set(expected) - set(weights))
+    extra = sorted(set(weights) - set(expected))
+    if missing or extra:
+        raise fail(f"weights do not match LeNet (missing {missing}, unexpected {extra})")
+    scales = state.get("scales") or {}
+    if not isinstance(scales, dict):
+        raise fail("scales is not a dict")
+    restored: dict[str, torch.Tensor] = {}
+    for name, ref in expected.items():
+        value = weights[name]
+        if not isinstance(value, torch.Tensor):
+            raise fail(f"weight {name!r} is not a tensor")
+        if tuple(value.shape) != tuple(ref.shape):
+            raise fail(f"weight {name!r} has shape {tuple(value.shape)}, expected {tuple(ref.shape)}")
+        if value.dtype == torch.int8:
+            scale = scales.get(name)
+            if not isinstance(scale, torch.Tensor) or tuple(scale.shape) != (len(value),):
+                raise fail(f"int8 weight {name!r} has no valid per-row scale")
+            value = value.float() * scale.float().reshape((-1,) + (1,) * (value.ndim - 1))
+        elif value.dtype not in (torch.float16, torch.float32):
+            raise fail(f"weight {name!r} has unsupported dtype {value.dtype}")
+        value = value.float()
+        if not torch.isfinite(value).all():
+            raise fail(f"weight {name!r} holds non-finite values")
+        restored[name] = value
+    net.load_state_dict(restored)
+    ranges = state.get("activation_ranges")
+    if ranges is not None:
+        try:
+            ranges = check_activation_ranges(ranges)
+        except ValueError as exc:
+            raise fail(str(exc)) from exc
+    try:
+        mean, std = float(state["mean"]), float(state["std"])
+        if not (np.isfinite(mean) and std > 0 and np.isfinite(std)):
+            raise ValueError(f"mean {mean}, std {std}")
+    except (TypeError, ValueError) as exc:
+        raise fail(f"bad normalisation: {exc}") from exc
+    return net, mean, std, ranges
 
 
 def default_channels() -> int:

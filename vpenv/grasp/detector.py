@@ -248,10 +248,9 @@ def search_candidates(
     timings["preprocess"] = ms_since(t0)
 
     t0 = time.perf_counter()
-    n_samples = min(sampler.params.num_samples, len(points))
-    if n_samples:
-        index = np.sort(rng.choice(len(points), size=n_samples, replace=False))
-        found = sampler.search(points, normals, points[index], neighbourhood).grasps
+    samples = sampler.draw_samples(points, rng)
+    if len(samples):
+        found = sampler.search(points, normals, samples, neighbourhood).grasps
         if table_height is not None and len(found):
             above = lowest_hand_height(found.poses, sampler.hand, palm_thickness) >= table_height
             found = found.subset(above)
@@ -269,7 +268,7 @@ def search_candidates(
     timings["keep"] = ms_since(t0)
 
     view = PointCloud(points, normals, cloud.camera_position) if len(points) else None
-    return CandidateSearch(points, normals, view, n_samples, found, kept, timings, t_start)
+    return CandidateSearch(points, normals, view, len(samples), found, kept, timings, t_start)
 
 
 def finish_detection(

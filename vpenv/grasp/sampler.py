@@ -271,6 +271,14 @@ class CandidateSampler:
             normals = estimate_normals(pts, self.params.normal_radius, cloud.camera_position)
         return pts, normals
 
+    def draw_samples(self, points: FloatArray, rng: np.random.Generator) -> FloatArray:
+        """``params.num_samples`` of the (preprocessed) ``points``, drawn uniformly without
+        replacement, in their order in ``points`` (all of them when there are fewer; ``rng`` is
+        not used when there are none)."""
+        n_samples = min(self.params.num_samples, len(points))
+        index = np.sort(rng.choice(len(points), size=n_samples, replace=False)) if n_samples else np.zeros(0, np.int64)
+        return points[index]
+
     # ------------------------------------------------------------------ public API
     def sample(
         self,
@@ -280,30 +288,19 @@ class CandidateSampler:
         radius: float | None = None,
         neighbourhood: TargetNeighbourhood | None = None,
     ) -> GraspSet:
-        """Grasp candidates on ``cloud`` (optionally only within ``radius`` of ``centre``).
+        """Grasp candidates on ``cloud`` (optionally only within ``radius`` of ``centre``):
+        :meth:`preprocess`, :meth:`draw_samples`, then :meth:`search` (whose result also holds each
+        grasp's sample index and the local frames).
 
         With ``neighbourhood``, only the candidates inside it are returned (exactly those the
         full search followed by ``neighbourhood.mask`` gives; hands that cannot be inside it are
         never searched). Returns an empty :class:`GraspSet` when nothing usable is left (empty
         cloud, all NaN, nothing inside the crop, no collision-free hand).
         """
-        return self.sample_with_info(cloud, rng, centre, radius, neighbourhood).grasps
-
-    def sample_with_info(
-        self,
-        cloud: PointCloud,
-        rng: np.random.Generator,
-        centre: NDArray | None = None,
-        radius: float | None = None,
-        neighbourhood: TargetNeighbourhood | None = None,
-    ) -> SearchResult:
-        """Like :meth:`sample`, also returning each grasp's sample index and the local frames."""
         if not isinstance(rng, np.random.Generator):
             raise TypeError(f"rng must be a numpy.random.Generator, got {type(rng).__name__}")
         pts, normals = self.preprocess(cloud, centre, radius)
-        n_samples = min(self.params.num_samples, len(pts))
-        index = np.sort(rng.choice(len(pts), size=n_samples, replace=False)) if n_samples else np.zeros(0, np.int64)
-        return self.search(pts, normals, pts[index], neighbourhood)
+        return self.search(pts, normals, self.draw_samples(pts, rng), neighbourhood).grasps
 
     def search(
         self,

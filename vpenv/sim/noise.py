@@ -39,7 +39,7 @@ import functools
 import math
 import threading
 from dataclasses import dataclass
-from typing import Protocol, runtime_checkable
+from typing import Any, ClassVar, Protocol, runtime_checkable
 
 import numpy as np
 from numpy.typing import NDArray
@@ -422,8 +422,48 @@ class NoNoise:
         return np.asarray(depth, dtype=np.float32)
 
 
+class _DrawnNoise:
+    """What the random models share: :meth:`apply` checks ``rng`` and the image (in this order),
+    then the model's ``_noisy`` draws the noise. A model names itself for the rng error as
+    ``class Model(_DrawnNoise, name="...")``."""
+
+    _name: ClassVar[str]
+
+    def __init_subclass__(cls, name: str = "", **kwargs: Any) -> None:
+        super().__init_subclass__(**kwargs)
+        if name:
+            cls._name = name
+
+    @_quiet
+    def apply(
+        self, depth: NDArray[np.float32], intrinsics: CameraIntrinsics, rng: np.random.Generator | None
+    ) -> NDArray[np.float32]:
+        rng = _need_rng(rng, self._name)
+        return self._noisy(_check_shape(depth, intrinsics), intrinsics, rng)
+
+    def _noisy(self, depth: NDArray, intrinsics: CameraIntrinsics, rng: np.random.Generator) -> NDArray[np.float32]:
+        raise NotImplementedError
+
+
+class _DropoutNoise(_DrawnNoise):
+    """A random model that also loses pixels: the model's ``_dropout_into`` writes the per-pixel
+    probability of losing each one."""
+
+    @_quiet
+    def dropout_probability(self, depth: NDArray, intrinsics: CameraIntrinsics) -> NDArray[np.float32]:
+        """Per-pixel probability of losing the reading (the model's docstring says where); 0 where
+        there is no reading anyway."""
+        depth = _check_shape(depth, intrinsics)
+        out = np.empty(depth.shape, dtype=_F32)
+        self._dropout_into(depth, intrinsics, out)
+        return out
+
+    def _dropout_into(self, depth: NDArray, intrinsics: CameraIntrinsics, out: NDArray) -> None:
+        raise NotImplementedError
+
+
 @dataclass(frozen=True)
-class GaussianNoise:
+class GaussianNoise(_DropoutNoise, name="gaussian"):
     """Depth-dependent Gaussian noise with grazing-angle and edge dropouts (module docstring)."""
 
     sigma_base: float = 0.0008
@@ -450,22 +490,11 @@ class GaussianNoise:
         """Axial standard deviation (m) at depth ``z``."""
         return self.sigma_base + self.sigma_quad * (np.asarray(z) - self.z_ref) ** 2
 
-    @_quiet
-    def dropout_probability(self, depth: NDArray, intrinsics: CameraIntrinsics) -> NDArray[np.float32]:
-        """Per-pixel probability of losing the reading (0 where there is none anyway)."""
-        depth = _check_shape(depth, intrinsics)
-        out = np.empty(depth.shape, dtype=_F32)
-        _dropout_into(
-            depth, intrinsics, self.grazing_start_deg, self.grazing_end_deg, self.edge_jump, self.edge_dropout, out
-        )
-        return out
+    def _dropout_into(self, depth: NDArray, intrinsics: CameraIntrinsics, out: NDArray) -> None:
+        start, end = self.grazing_start_deg, self.grazing_end_deg
+        _dropout_into(depth, intrinsics, start, end, self.edge_jump, self.edge_dropout, out)
 
-    @_quiet
-    def apply(
-        self, depth: NDArray[np.float32], intrinsics: CameraIntrinsics, rng: np.random.Generator | None
-    ) -> NDArray[np.float32]:
-        rng = _need_rng(rng, "gaussian")
-        clean = _check_shape(depth, intrinsics)
+    def _noisy(self, clean: NDArray, intrinsics: CameraIntrinsics, rng: np.random.Generator) -> NDArray[np.float32]:
         shape = clean.shape
         height, width = shape
         f64 = np.float64
@@ -475,9 +504,7 @@ class GaussianNoise:
         white = rng.standard_normal(out=_scratch("ga_white", shape, f64))
         uniform = rng.random(out=_scratch("ga_uniform", shape, f64))
         prob = _scratch("ga_prob", shape)
-        _dropout_into(
-            clean, intrinsics, self.grazing_start_deg, self.grazing_end_deg, self.edge_jump, self.edge_dropout, prob
-        )
+        self._dropout_into(clean, intrinsics, prob)
         lost = np.less(uniform, prob, out=_scratch("ga_lost", shape, np.bool_))
         noisy = _scratch("ga_noisy", shape, f64)
         if cell > 1:  # what scipy.ndimage.zoom(coarse, cell, order=1, grid_mode=False) gives, cropped
@@ -498,7 +525,7 @@ class GaussianNoise:
 
 
 @dataclass(frozen=True)
-class DexNetNoise:
+class DexNetNoise(_DrawnNoise, name="dexnet"):
     """The Dex-Net 2.0 / GIGA depth noise: ``alpha * depth + field``.
 
     ``alpha ~ Gamma(shape=gamma_shape, scale=gamma_scale)`` is one factor for the whole image
@@ -542,12 +569,7 @@ class DexNetNoise:
         """Nodes of the coarse grid for an image of this size."""
         return max(1, int(height / self.gp_scale)), max(1, int(width / self.gp_scale))
 
-    @_quiet
-    def apply(
-        self, depth: NDArray[np.float32], intrinsics: CameraIntrinsics, rng: np.random.Generator | None
-    ) -> NDArray[np.float32]:
-        rng = _need_rng(rng, "dexnet")
-        depth = _check_shape(depth, intrinsics)
+    def _noisy(self, depth: NDArray, intrinsics: CameraIntrinsics, rng: np.random.Generator) -> NDArray[np.float32]:
         alpha = rng.gamma(self.gamma_shape, self.gamma_scale)
         with_field = rng.random() < self.gp_rate
         coarse = rng.standard_normal(self.grid_shape(*depth.shape), dtype=_F32)
@@ -618,7 +640,7 @@ def _lateral_resample_into(depth: NDArray, du: NDArray, dv: NDArray, jump: float
 
 
 @dataclass(frozen=True)
-class KinectNoise:
+class KinectNoise(_DrawnNoise, name="kinect"):
     """The Kinect v1 noise model of Nguyen, Izadi & Lovell 2012: axial and lateral Gaussian noise
     as functions of depth ``z`` (m) and incidence angle ``theta`` (rad).
 
@@ -707,12 +729,7 @@ class KinectNoise:
         self._theta_ratio_into(theta, ratio)
         return self.lateral_px + self.lateral_angle * ratio
 
-    @_quiet
-    def apply(
-        self, depth: NDArray[np.float32], intrinsics: CameraIntrinsics, rng: np.random.Generator | None
-    ) -> NDArray[np.float32]:
-        rng = _need_rng(rng, "kinect")
-        depth = _check_shape(depth, intrinsics)
+    def _noisy(self, depth: NDArray, intrinsics: CameraIntrinsics, rng: np.random.Generator) -> NDArray[np.float32]:
         shape = depth.shape
         out = np.empty(shape, dtype=_F32)  # the axial noise first, the result last
         du, dv = _scratch("ki_du", shape), _scratch("ki_dv", shape)
@@ -735,7 +752,7 @@ class KinectNoise:
 
 
 @dataclass(frozen=True)
-class SR300Noise:
+class SR300Noise(_DropoutNoise, name="sr300"):
     """A short-range coded-light model of the Intel RealSense SR300 (the paper's sensor).
 
     * Axial Gaussian noise ``sigma(z) = sigma_base + sigma_quad z^2`` (m): a triangulating
@@ -795,6 +812,7 @@ class SR300Noise:
         return np.asarray(z) * (math.tan(math.radians(self.grazing_end_deg)) / min(intrinsics.fx, intrinsics.fy))
 
     def _dropout_into(self, depth: NDArray, intrinsics: CameraIntrinsics, out: NDArray) -> None:
+        """Grazing incidence, depth edges, out of range (probability 1)."""
         per_depth = float(self.edge_step(1.0, intrinsics))
         start, end = self.grazing_start_deg, self.grazing_end_deg
         _dropout_into(depth, intrinsics, start, end, 0.0, self.edge_dropout, out, edge_per_depth=per_depth)
@@ -802,21 +820,7 @@ class SR300Noise:
         outside |= np.greater(depth, _F32(self.max_range), out=_scratch("sr_far", depth.shape, np.bool_))
         np.copyto(out, _F32(1.0), where=outside)
 
-    @_quiet
-    def dropout_probability(self, depth: NDArray, intrinsics: CameraIntrinsics) -> NDArray[np.float32]:
-        """Per-pixel probability of losing the reading: grazing incidence, depth edges, out of
-        range (1); 0 where there is no reading anyway."""
-        depth = _check_shape(depth, intrinsics)
-        out = np.empty(depth.shape, dtype=_F32)
-        self._dropout_into(depth, intrinsics, out)
-        return out
-
-    @_quiet
-    def apply(
-        self, depth: NDArray[np.float32], intrinsics: CameraIntrinsics, rng: np.random.Generator | None
-    ) -> NDArray[np.float32]:
-        rng = _need_rng(rng, "sr300")
-        depth = _check_shape(depth, intrinsics)
+    def _noisy(self, depth: NDArray, intrinsics: CameraIntrinsics, rng: np.random.Generator) -> NDArray[np.float32]:
         shape = depth.shape
         noisy = np.empty(shape, dtype=_F32)
         _normals(rng, [noisy])

@@ -22,6 +22,7 @@ from collections.abc import Iterator
 from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import trimesh
@@ -110,7 +111,19 @@ def resting_pose(
     xy_range: float = 0.03,
     stable_pose: str | int = "sample",
 ) -> NDArray[np.float64]:
-    """Object-to-world pose of ``model`` resting on z = 0 (see :meth:`Scene.add_object`)."""
+    """Object-to-world pose of ``model`` resting on z = 0 in a stable pose (:meth:`Scene.add_object`
+    places it).
+
+    Args:
+        model: the object.
+        rng: source of every random draw (module docstring gives the order).
+        position_xy: nominal xy of the object's centre of mass (default the origin).
+        yaw: rotation about world z (rad); drawn uniformly from ``rng`` when ``None``.
+        xy_range: half-width of the uniform xy offset added to ``position_xy``.
+        stable_pose: ``"sample"`` (by the poses' probabilities), ``"most_probable"``,
+            ``"upright"`` (the stable pose keeping the model's z axis most vertical: standing
+            boxes and cylinders, as on a turntable) or an index into ``model.stable_poses()``.
+    """
     if not isinstance(rng, np.random.Generator):
         raise TypeError(f"rng must be a numpy.random.Generator, got {type(rng).__name__}")
     if xy_range < 0:
@@ -338,35 +351,23 @@ class Scene:
         return col, vis
 
     def add_object(
-        self,
-        model: ObjectModel,
-        rng: np.random.Generator,
-        position_xy: ArrayLike | None = None,
-        yaw: float | None = None,
-        xy_range: float = 0.03,
-        stable_pose: str | int = "sample",
-        collision: str = "parts",
+        self, model: ObjectModel, rng: np.random.Generator, *, collision: str = "parts", **placement: Any
     ) -> PlacedObject:
         """Place ``model`` resting on the table in a stable pose, as a static body.
 
         Args:
             model: the object.
             rng: source of every random draw (module docstring gives the order).
-            position_xy: nominal xy of the object's centre of mass (default the origin).
-            yaw: rotation about world z (rad); drawn uniformly from ``rng`` when ``None``.
-            xy_range: half-width of the uniform xy offset added to ``position_xy``.
-            stable_pose: ``"sample"`` (by the poses' probabilities), ``"most_probable"``,
-                ``"upright"`` (the stable pose keeping the model's z axis most vertical: standing
-                boxes and cylinders, as on a turntable) or an index into ``model.stable_poses()``.
             collision: ``"parts"`` (convex pieces), ``"mesh"`` (exact static triangle mesh)
                 or ``"none"`` (visual only).
+            placement: where and how it rests, :func:`resting_pose`'s ``position_xy``, ``yaw``,
+                ``xy_range`` (default 0.03 m) and ``stable_pose`` (default ``"sample"``).
         """
         if not isinstance(model, ObjectModel):
             raise TypeError(f"model must be an ObjectModel, got {type(model).__name__}")
         if collision not in COLLISION_MODES:
             raise ValueError(f"collision must be one of {COLLISION_MODES}, got {collision!r}")
-        pose = resting_pose(model, rng, position_xy=position_xy, yaw=yaw, xy_range=xy_range, stable_pose=stable_pose)
-        return self.add_object_at_pose(model, pose, collision=collision)
+        return self.add_object_at_pose(model, resting_pose(model, rng, **placement), collision=collision)
 
     def add_object_at_pose(self, model: ObjectModel, pose: ArrayLike, collision: str = "parts") -> PlacedObject:
         """Put ``model`` at an exact object-to-world ``pose`` (4x4) as a static body; no resting check."""
