@@ -158,8 +158,9 @@ class ClutterSession:
                     stop = "max_attempts"
                     break
                 rng = np.random.default_rng([c.seed, int(round_index), index])
+                before = len(world.objects)
                 plan, attempt = self.runner.attempt(world, strategy, rng)
-                record = attempt_record(strategy, round_index, index, plan, attempt, len(world.objects))
+                record = attempt_record(strategy, round_index, index, plan, attempt, before)
                 attempts.append(record)
                 index += 1
                 if progress is not None:
