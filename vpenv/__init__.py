@@ -22,6 +22,8 @@ try:  # registration needs only gymnasium; the env module is imported lazily by 
             register(id=_env_id, entry_point="vpenv.envs.viewpoint_env:ViewpointGraspEnv", kwargs=dict(_preset))
     if "ViewpointGraspReplay-v0" not in registry:
         register(id="ViewpointGraspReplay-v0", entry_point="vpenv.envs.replay:ReplayViewpointEnv")
+    if "ViewpointGraspClutter-v0" not in registry:  # sequential views and grasping in clutter (vpenv.envs.clutter_env)
+        register(id="ViewpointGraspClutter-v0", entry_point="vpenv.envs.clutter_env:ViewpointGraspClutterEnv")
 except ImportError:  # pragma: no cover - gymnasium is a hard dependency
     pass
 

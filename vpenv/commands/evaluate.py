@@ -36,8 +36,23 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--policies",
-        default="random,head-on,oracle",
-        help="comma-separated: random, head-on, oracle, smart, accuracy-map, learned:PATH",
+        default=None,
+        help="comma-separated: random, head-on, oracle, smart, accuracy-map, learned:PATH (default: "
+        "random,head-on,oracle); with --env ViewpointGraspClutter-v0: 1-2-3, 1-2, 1-3, 1, random[:N] (default: all)",
+    )
+    parser.add_argument(
+        "--env",
+        default="ViewpointGrasp-v0",
+        choices=["ViewpointGrasp-v0", "ViewpointGraspClutter-v0"],
+        help="ViewpointGrasp-v0 (Table I, default) or ViewpointGraspClutter-v0 (sequential views and a grasp in "
+        "clutter: episode success rates; its options come from --env-kwargs, --noise and --detector)",
+    )
+    parser.add_argument(
+        "--env-kwargs",
+        nargs="*",
+        default=None,
+        metavar="KEY:VALUE",
+        help="with --env ViewpointGraspClutter-v0: its options, e.g. num_objects:5 error:small max_views:3",
     )
     parser.add_argument("--episodes", type=int, default=100, help="episodes per policy (default: 100)")
     parser.add_argument("--seed", type=int, default=0, help="seed of episode 0 (default: 0)")
@@ -67,7 +82,9 @@ def run(args: argparse.Namespace) -> int:
     if error:
         print(f"vpenv evaluate: error: {error}", file=sys.stderr)
         return 2
-    policies = split_policies(args.policies)
+    if args.env == "ViewpointGraspClutter-v0":
+        return _run_clutter(args)
+    policies = split_policies(args.policies or "random,head-on,oracle")
     env_kwargs = {
         "object_set": args.object_set,
         "split": args.split,
@@ -96,5 +113,38 @@ def run(args: argparse.Namespace) -> int:
     print(format_table(results))
     print(
         f"\n{args.episodes} episodes x {len(policies)} policies in {results['wall_s']:.1f} s; wrote {paths['results']}, {paths['histograms'].name}, {paths['topn'].name}"
+    )
+    return 0
+
+
+def _run_clutter(args: argparse.Namespace) -> int:
+    """``--env ViewpointGraspClutter-v0``: success rates of the clutter env's policies."""
+    from vpenv.experiments.clutter_evaluate import CLUTTER_POLICIES
+    from vpenv.experiments.evaluate import evaluate_policies, format_table, save_results
+    from vpenv.training.sb3 import parse_key_values
+
+    policies = split_policies(args.policies or ",".join(CLUTTER_POLICIES))
+    engine = engine_from_args(args, "vpenv evaluate")
+    if engine is None:
+        return 2
+    try:
+        env_kwargs = {"noise": args.noise, "detector": args.detector, **parse_key_values(args.env_kwargs)}
+        with engine:
+            results = evaluate_policies(
+                env_kwargs,
+                policies,
+                args.episodes,
+                seed=args.seed,
+                progress=not args.no_progress,
+                engine=engine,
+                env_id=args.env,
+            )
+    except (ValueError, ImportError, TypeError) as exc:
+        print(f"vpenv evaluate: error: {exc}", file=sys.stderr)
+        return 2
+    paths = save_results(results, args.out)
+    print(format_table(results))
+    print(
+        f"\n{args.episodes} episodes x {len(policies)} policies in {results['wall_s']:.1f} s; wrote {paths['results']}"
     )
     return 0

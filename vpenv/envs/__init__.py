@@ -7,6 +7,8 @@
 * :mod:`vpenv.envs.rendering`: the ``rgb_array`` picture (observer camera + 3-D overlays).
 * :mod:`vpenv.envs.soak`: the soak measurement (memory, PyBullet connections).
 * :mod:`vpenv.envs.replay`: the replay env for fast SB3 training.
+* :mod:`vpenv.envs.clutter_env`: ``ViewpointGraspClutter-v0``, views and a grasp in clutter with the arm
+  (:mod:`vpenv.envs.clutter_views`: its options, candidate views and spaces).
 
 Modules are imported on use; ``import vpenv`` only registers the ids.
 """

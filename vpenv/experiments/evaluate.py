@@ -25,6 +25,12 @@ import numpy as np
 
 from vpenv import __version__
 from vpenv.execution import Engine, as_engine
+from vpenv.experiments.clutter_evaluate import (
+    CLUTTER_ENV_ID,
+    evaluate_clutter_policies,
+    format_clutter_table,
+    save_clutter_results,
+)
 from vpenv.experiments.stats import DEFAULT_TOPN, summarise_episodes, topn_curve
 from vpenv.timing import ms_since
 
@@ -175,6 +181,7 @@ def evaluate_policies(
     progress: bool = True,
     topn: Sequence[int] = DEFAULT_TOPN,
     engine: Engine | None = None,
+    env_id: str = "ViewpointGrasp-v0",
 ) -> dict:
     """Run every policy on episodes ``seed, seed + 1, ..., seed + episodes - 1``.
 
@@ -187,6 +194,9 @@ def evaluate_policies(
         progress: show a tqdm bar.
         topn: the n of the reported top-n accuracies.
         engine: where the episodes run (:mod:`vpenv.execution`; default: local, ``workers``).
+        env_id: ``"ViewpointGrasp-v0"``, or ``"ViewpointGraspClutter-v0"``: then ``env_kwargs`` are
+            the clutter env's and the results are success rates
+            (:func:`vpenv.experiments.clutter_evaluate.evaluate_clutter_policies`; ``topn`` unused).
 
     Returns:
         ``{"config": ..., "policies": {name: summary}, "episodes": {name: [records]},
@@ -209,6 +219,10 @@ def evaluate_policies(
         raise ValueError(f"workers must be a positive integer, got {workers}")
     named = _normalise_policies(policies)
     env_kwargs = dict(env_kwargs)
+    if env_id == CLUTTER_ENV_ID:  # a separate branch: episode success rates, not top-n accuracy
+        return evaluate_clutter_policies(env_kwargs, named, episodes, seed, workers, progress, engine)
+    if env_id != "ViewpointGrasp-v0":
+        raise ValueError(f"env_id must be ViewpointGrasp-v0 or {CLUTTER_ENV_ID}, got {env_id!r}")
     engine = as_engine(engine, int(workers))
     _check_object_set(env_kwargs)
     detector = _check_detector(env_kwargs, named, in_workers=not engine.in_process)
@@ -252,7 +266,9 @@ def evaluate_policies(
 
 
 def format_table(results: Mapping) -> str:
-    """A Table-I-like text table of ``results["policies"]``."""
+    """A Table-I-like text table of ``results["policies"]`` (success rates for the clutter env)."""
+    if results["config"].get("env_id") == CLUTTER_ENV_ID:
+        return format_clutter_table(results)
     topn = [str(n) for n in results["config"]["topn"]]
     header = ["policy", "episodes", "TP", "positives", "accuracy", "mean reward [95% CI]"] + [f"top-{n}" for n in topn]
     rows = [header]
@@ -276,7 +292,10 @@ def format_table(results: Mapping) -> str:
 
 
 def save_results(results: Mapping, out_dir: str | os.PathLike) -> dict[str, Path]:
-    """Write ``results.json``, ``score_histograms.png`` and ``topn_accuracy.png`` into ``out_dir``."""
+    """Write ``results.json``, ``score_histograms.png`` and ``topn_accuracy.png`` into ``out_dir``
+    (only ``results.json`` for the clutter env)."""
+    if results["config"].get("env_id") == CLUTTER_ENV_ID:
+        return save_clutter_results(results, out_dir)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     paths = {

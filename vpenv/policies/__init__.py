@@ -1,7 +1,8 @@
 """Viewpoint policies for ``ViewpointGrasp-v0`` and :func:`make_policy`, which builds one by name.
 
 Names (``spec``): ``random``, ``head-on``, ``oracle``, ``smart``, ``accuracy-map`` and
-``learned:PATH``. Modules are imported lazily, so a policy whose module (or its optional
+``learned:PATH``; for ``ViewpointGraspClutter-v0`` the strategies ``1-2-3``, ``1-2``, ``1-3``,
+``1`` and ``random[:N]`` (:mod:`vpenv.policies.clutter`). Modules are imported lazily, so a policy whose module (or its optional
 dependencies) is missing fails with a clear error only when it is asked for.
 
 Construction convention: a policy class that defines ``from_env(env, arg)`` is built with it
@@ -24,6 +25,16 @@ POLICY_REGISTRY: dict[str, tuple[str, str]] = {
     "smart": ("vpenv.policies.smart", "SmartPolicy"),
     "accuracy-map": ("vpenv.policies.smart", "AccuracyMapPolicy"),
     "learned": ("vpenv.policies.learned", "LearnedPolicy"),
+    # ViewpointGraspClutter-v0's strategies (vpenv.policies.clutter)
+    "1-2-3": ("vpenv.policies.clutter", "Strategy123Policy"),
+    "1-2": ("vpenv.policies.clutter", "Strategy12Policy"),
+    "1-3": ("vpenv.policies.clutter", "Strategy13Policy"),
+    "1": ("vpenv.policies.clutter", "Strategy1Policy"),
+}
+
+#: The classes some names build on ``ViewpointGraspClutter-v0`` instead (``random:N`` there).
+CLUTTER_POLICY_REGISTRY: dict[str, tuple[str, str]] = {
+    "random": ("vpenv.policies.clutter", "ClutterRandomPolicy"),
 }
 
 #: Policies whose spec must carry an argument after ``:``.
@@ -65,6 +76,12 @@ def make_policy(spec: str, env: Any) -> ViewpointPolicy:
     """Build the policy named by ``spec`` for ``env`` (see the module docstring)."""
     name, arg = parse_policy_spec(spec)
     cls = policy_class(name)
+    if name in CLUTTER_POLICY_REGISTRY:
+        from vpenv.policies.clutter import is_clutter_env
+
+        if is_clutter_env(env):
+            module_name, class_name = CLUTTER_POLICY_REGISTRY[name]
+            cls = getattr(importlib.import_module(module_name), class_name)
     if hasattr(cls, "from_env"):
         policy = cls.from_env(env, arg)
     elif arg is not None:
@@ -88,6 +105,7 @@ __all__ = [
     "BaseViewpointPolicy",
     "ViewpointPolicy",
     "POLICY_REGISTRY",
+    "CLUTTER_POLICY_REGISTRY",
     "make_policy",
     "parse_policy_spec",
     "policy_class",
