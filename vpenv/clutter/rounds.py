@@ -35,7 +35,7 @@ from vpenv.grasp.resolve import DetectorSettings
 from vpenv.perception.config import PerceptionConfig
 from vpenv.perception.evaluator import ViewEvaluator
 from vpenv.robot import ERROR_PRESETS, PANDA_HAND
-from vpenv.sim.pile import LAYOUTS, PileParams, pile_pool
+from vpenv.sim.pile import LAYOUTS, PileParams, fitting_pool, pile_pool
 
 
 @dataclass(frozen=True)
@@ -43,8 +43,13 @@ class ClutterConfig:
     """One clutter experiment's settings (module docstring).
 
     Attributes:
-        num_objects, pool_size, objects, split, layout: the piles (``objects`` an object-set
-            spec, ``None`` for the default mix of 10 boxes, 10 cylinders, 5 pybullet meshes).
+        num_objects, pool_size, objects, split, layout: the piles. ``objects`` ``None`` (default):
+            :func:`vpenv.sim.pile.fitting_pool` of ``fit_width``, objects the Panda can grasp
+            however they land (10 boxes, 10 cylinders, 5 pybullet meshes, none of them a
+            training object of the shipped classifier); ``"default"``: the pile's default mix
+            (10 boxes, 10 cylinders, 5 pybullet meshes of ``split``, boxes up to 12 cm wide);
+            else an object-set spec of ``split``.
+        fit_width: the widest middle extent of the fitting pool (m; the Panda opens to 0.08).
         error: the kinematic/calibration error preset (:data:`vpenv.robot.ERROR_PRESETS`).
         noise: the wrist camera's depth noise model.
         detector: the detector's name (built with the Panda hand).
@@ -61,6 +66,7 @@ class ClutterConfig:
     objects: str | None = None
     split: str = "test"
     layout: str = "pile"
+    fit_width: float = 0.07
     error: str = "medium"
     noise: str = "none"
     detector: str = "gpd"
@@ -80,6 +86,8 @@ class ClutterConfig:
             value = getattr(self, name)
             if isinstance(value, bool) or int(value) != value or value < 1:
                 raise ValueError(f"{name} must be a positive integer, got {value!r}")
+        if not (np.isfinite(self.fit_width) and 0 < self.fit_width <= PANDA_HAND.max_aperture):
+            raise ValueError(f"fit_width must be in (0, {PANDA_HAND.max_aperture}] m, got {self.fit_width!r}")
         if self.num_objects > self.pool_size:
             raise ValueError(f"a pile of {self.num_objects} objects needs a pool of at least that many")
         if self.max_attempts is not None and (int(self.max_attempts) != self.max_attempts or self.max_attempts < 1):
@@ -101,6 +109,14 @@ class ClutterConfig:
         return d
 
 
+def make_pool(config: ClutterConfig) -> list:
+    """The pile's object pool that ``config`` names (see :class:`ClutterConfig`)."""
+    if config.objects is None:
+        return fitting_pool(config.fit_width, config.pool_size)
+    spec = None if config.objects == "default" else config.objects
+    return pile_pool(spec, config.pool_size, config.split, config.seed)
+
+
 def _evaluator(config: ClutterConfig, samples: int) -> ViewEvaluator:
     settings = DetectorSettings(name=config.detector, num_samples=samples, hand=PANDA_HAND)
     return ViewEvaluator(PerceptionConfig(noise=config.noise, roi_radius=config.strategy.roi_radius, detector=settings))
@@ -118,7 +134,7 @@ class ClutterSession:
         self.runner = StrategyRunner(
             full, near, load_default_maps()["box"] if box_map is None else box_map, config.strategy
         )
-        self.pool = pile_pool(config.objects, config.pool_size, config.split, config.seed)
+        self.pool = make_pool(config)
         self.pile_params = PileParams(num_objects=config.num_objects, layout=config.layout)
 
     def world(self, round_index: int) -> ClutterWorld:

@@ -90,6 +90,39 @@ def pile_pool(spec: str | None = None, size: int = 25, split: str | None = "trai
     return models[:size]
 
 
+#: pybullet_data meshes of :func:`fitting_pool` (the random_urdfs whose middle extent is under 0.07 m).
+FITTING_POOL_MESHES = ("random_009", "random_014", "random_023", "random_033", "random_074")
+
+
+def middle_extent(model: ObjectModel) -> float:
+    """The middle of the mesh's three bounding-box extents (m): the width a parallel gripper must
+    span to grasp the object across it from above when it lies on its largest face."""
+    return float(np.sort(np.asarray(model.mesh.extents, dtype=np.float64))[1])
+
+
+def fitting_pool(width: float, size: int = 25, seed: int = 1) -> list[ObjectModel]:
+    """A pool of objects a gripper opening to ``width`` can grasp however they land: the first
+    10 procedural boxes and the first 10 cylinders of the generator ``seed`` (all splits; seed 1
+    by default, so none is an object the shipped classifier was trained on) whose
+    :func:`middle_extent` is at most ``width``, then :data:`FITTING_POOL_MESHES` that pass the same
+    test; the first ``size`` of these.
+
+    Raises:
+        ValueError: fewer than ``size`` objects pass.
+    """
+    if not (np.isfinite(width) and width > 0):
+        raise ValueError(f"width must be a positive distance (m), got {width!r}")
+    chosen: list[ObjectModel] = []
+    for spec in ("boxes", "cylinders"):
+        fits = [m for m in load_object_set(spec, split="all", seed=seed) if middle_extent(m) <= width]
+        chosen += fits[:DEFAULT_POOL_SOLIDS]
+    meshes = {m.name: m for m in load_object_set("pybullet", split="all") if m.name in FITTING_POOL_MESHES}
+    chosen += [meshes[n] for n in FITTING_POOL_MESHES if n in meshes and middle_extent(meshes[n]) <= width]
+    if len(chosen) < size:
+        raise ValueError(f"only {len(chosen)} objects of the fitting pool are at most {width} m wide; need {size}")
+    return chosen[:size]
+
+
 def _default_mix(split: str | None, seed: int) -> list[ObjectModel]:
     boxes = load_object_set("boxes", split=split, seed=seed)[:DEFAULT_POOL_SOLIDS]
     cylinders = load_object_set("cylinders", split=split, seed=seed)[:DEFAULT_POOL_SOLIDS]
