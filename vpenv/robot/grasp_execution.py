@@ -49,7 +49,7 @@ from vpenv.geometry import FLIP_ABOUT_APPROACH, make_pose, rotation_angle
 from vpenv.grasp.hand import HandGeometry
 from vpenv.objects.model import ObjectModel, write_parts_obj
 from vpenv.robot.arm import ARM_JOINTS, FINGER_JOINTS, FINGER_OPEN, PandaArm, hand_from_grasp
-from vpenv.robot.ik import Reach, Reachability, polish
+from vpenv.robot.ik import Reach, Reachability, _as_pose, polish
 from vpenv.sim.dynamics import inertial_frame, mass_properties, object_pose
 from vpenv.sim.quiet import pybullet
 from vpenv.sim.scene import PlacedObject
@@ -216,7 +216,7 @@ class GraspExecutor:
         the grasp, then a Cartesian retreat from it to the pre-grasp (so the approach stays on the
         grasp's IK branch), then the collision checks. The first twin that passes is planned;
         otherwise the cause of the one that got furthest is returned."""
-        pose = np.asarray(grasp_pose, dtype=np.float64).reshape(4, 4)
+        pose = _as_pose(grasp_pose)  # ValueError for a non-finite or non-rigid pose, before any work
         saved = self.arm.joint_positions(), self.arm.finger_positions()
         best: tuple[str, dict] = ("unreachable_grasp", {"planned": pose})
         try:
@@ -359,6 +359,10 @@ class GraspExecutor:
             grasp_pose: ``(4, 4)`` grasp pose (vpenv grasp frame) in the world.
             target: the object meant to be grasped (success requires that one); any when ``None``.
             errors: a :class:`~vpenv.robot.errors.RoundErrors` (true kinematics) or ``None``.
+
+        A pose the arm cannot reach (behind the base, out of reach, in the table, ...) is no error:
+        the outcome's ``cause`` is ``"unreachable_grasp"``. ``ValueError`` when ``grasp_pose`` is not
+        a finite 4x4 rigid transform.
         """
         t0 = time.perf_counter()
         arm, p = self.arm, self.params

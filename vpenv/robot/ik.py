@@ -129,10 +129,36 @@ class Reach:
 
 
 def _as_pose(pose: ArrayLike) -> FloatArray:
-    pose = np.asarray(pose, dtype=np.float64).reshape(4, 4)
+    """``pose`` as a 4x4 float array; ``ValueError`` unless it is a finite rigid transform."""
+    try:
+        pose = np.asarray(pose, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ValueError(f"pose must be a 4x4 rigid transform, got {type(pose).__name__}") from None
+    if pose.shape != (4, 4):
+        raise ValueError(f"pose must be a 4x4 rigid transform, got shape {pose.shape}")
     if not np.all(np.isfinite(pose)):
         raise ValueError("pose must be finite")
+    rot = pose[:3, :3]
+    if not (
+        np.allclose(rot.T @ rot, np.eye(3), atol=1e-5)
+        and np.linalg.det(rot) > 0
+        and np.allclose(pose[3], [0.0, 0.0, 0.0, 1.0])
+    ):
+        raise ValueError("pose must be a rigid transform (rotation + translation, last row 0 0 0 1)")
     return pose
+
+
+def _as_point(point: ArrayLike, name: str) -> FloatArray:
+    """``point`` as a finite 3-vector; ``ValueError`` otherwise."""
+    try:
+        point = np.asarray(point, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a 3-vector, got {type(point).__name__}") from None
+    if point.shape != (3,):
+        raise ValueError(f"{name} must be a 3-vector, got shape {point.shape}")
+    if not np.all(np.isfinite(point)):
+        raise ValueError(f"{name} must be finite, got {point}")
+    return point
 
 
 class Reachability:
@@ -290,7 +316,9 @@ class Reachability:
         return current, dp, da
 
     def solve_tcp(self, tcp_target: ArrayLike, ignore: tuple[int, ...] = ()) -> Reach:
-        """Reachability of a TCP (``panda_grasptarget``) pose (no cache, no pre-checks)."""
+        """Reachability of a TCP (``panda_grasptarget``) pose (no cache, no pre-checks).
+
+        ``ValueError`` unless ``tcp_target`` is a finite 4x4 rigid transform."""
         tcp_target = _as_pose(tcp_target)
         p, arm = self.params, self.arm
         saved = arm.joint_positions(), arm.finger_positions()
@@ -406,7 +434,7 @@ class Reachability:
 
     def view(self, position: ArrayLike, target: ArrayLike, rolls: int = 1) -> Reach:
         """Reachability of the camera at ``position`` looking at ``target`` (:func:`look_at` pose)."""
-        return self.camera(look_at(position, target), rolls=rolls)
+        return self.camera(look_at(_as_point(position, "position"), _as_point(target, "target")), rolls=rolls)
 
     def views(self, positions: ArrayLike, target: ArrayLike, rolls: int = 1) -> list[Reach]:
         """:meth:`view` for each of ``positions`` ``(N, 3)``."""
