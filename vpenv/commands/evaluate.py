@@ -76,14 +76,21 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from vpenv.experiments.evaluate import evaluate_policies, format_table, save_results
-
     error = detector_error(args.detector)
     if error:
         print(f"vpenv evaluate: error: {error}", file=sys.stderr)
         return 2
     if args.env == "ViewpointGraspClutter-v0":
-        return _run_clutter(args)
+        from vpenv.experiments.clutter_evaluate import CLUTTER_POLICIES
+        from vpenv.training.sb3 import parse_key_values
+
+        policies = split_policies(args.policies or ",".join(CLUTTER_POLICIES))
+        try:
+            env_kwargs = {"noise": args.noise, "detector": args.detector, **parse_key_values(args.env_kwargs)}
+        except ValueError as exc:
+            print(f"vpenv evaluate: error: {exc}", file=sys.stderr)
+            return 2
+        return _evaluate(args, env_kwargs, policies, ("results",))
     policies = split_policies(args.policies or "random,head-on,oracle")
     env_kwargs = {
         "object_set": args.object_set,
@@ -98,37 +105,18 @@ def run(args: argparse.Namespace) -> int:
         "classifier": args.classifier,
         "detector": args.detector,
     }
-    engine = engine_from_args(args, "vpenv evaluate")
-    if engine is None:
-        return 2
-    try:
-        with engine:
-            results = evaluate_policies(
-                env_kwargs, policies, args.episodes, seed=args.seed, progress=not args.no_progress, engine=engine
-            )
-    except (ValueError, ImportError, TypeError) as exc:
-        print(f"vpenv evaluate: error: {exc}", file=sys.stderr)
-        return 2
-    paths = save_results(results, args.out)
-    print(format_table(results))
-    print(
-        f"\n{args.episodes} episodes x {len(policies)} policies in {results['wall_s']:.1f} s; wrote {paths['results']}, {paths['histograms'].name}, {paths['topn'].name}"
-    )
-    return 0
+    return _evaluate(args, env_kwargs, policies, ("results", "histograms", "topn"))
 
 
-def _run_clutter(args: argparse.Namespace) -> int:
-    """``--env ViewpointGraspClutter-v0``: success rates of the clutter env's policies."""
-    from vpenv.experiments.clutter_evaluate import CLUTTER_POLICIES
+def _evaluate(args: argparse.Namespace, env_kwargs: dict, policies: list, files: tuple[str, ...]) -> int:
+    """Run the evaluation on the engine the arguments name, save and print it (``files``: the
+    written files to list, the first with its path)."""
     from vpenv.experiments.evaluate import evaluate_policies, format_table, save_results
-    from vpenv.training.sb3 import parse_key_values
 
-    policies = split_policies(args.policies or ",".join(CLUTTER_POLICIES))
     engine = engine_from_args(args, "vpenv evaluate")
     if engine is None:
         return 2
     try:
-        env_kwargs = {"noise": args.noise, "detector": args.detector, **parse_key_values(args.env_kwargs)}
         with engine:
             results = evaluate_policies(
                 env_kwargs,
@@ -144,7 +132,6 @@ def _run_clutter(args: argparse.Namespace) -> int:
         return 2
     paths = save_results(results, args.out)
     print(format_table(results))
-    print(
-        f"\n{args.episodes} episodes x {len(policies)} policies in {results['wall_s']:.1f} s; wrote {paths['results']}"
-    )
+    written = ", ".join([str(paths[files[0]])] + [paths[f].name for f in files[1:]])
+    print(f"\n{args.episodes} episodes x {len(policies)} policies in {results['wall_s']:.1f} s; wrote {written}")
     return 0

@@ -20,12 +20,12 @@ from typing import Any
 
 from vpenv import __version__
 from vpenv.execution import Engine, as_engine
+from vpenv.experiments.episode_workers import close_worker, init_worker, run_in_worker
 from vpenv.timing import ms_since
 
 CLUTTER_ENV_ID = "ViewpointGraspClutter-v0"
 #: The default policies of the clutter branch.
 CLUTTER_POLICIES = ("1-2-3", "1-2", "1-3", "1", "random")
-_WORKER: dict[str, Any] = {}
 
 
 class ClutterEpisodeRunner:
@@ -77,21 +77,6 @@ def run_episode(env, policy, seed: int) -> dict[str, Any]:
     )
     record["return"] = total
     return record
-
-
-def _init_worker(env_kwargs: Mapping[str, Any], policies: Mapping[str, str]) -> None:
-    _close_worker()
-    _WORKER["runner"] = ClutterEpisodeRunner(env_kwargs, policies)
-
-
-def _run_in_worker(episode_seed: int) -> dict[str, dict]:
-    return _WORKER["runner"].run(episode_seed)
-
-
-def _close_worker() -> None:
-    runner = _WORKER.pop("runner", None)
-    if runner is not None:
-        runner.close()
 
 
 def wilson_interval(successes: int, n: int, z: float = 1.96) -> tuple[float, float]:
@@ -149,15 +134,15 @@ def evaluate_clutter_policies(
     start = time.perf_counter()
     try:
         records = engine.map(
-            _run_in_worker,
+            run_in_worker,
             seeds,
-            init=_init_worker,
-            initargs=(dict(env_kwargs), dict(policies)),
+            init=init_worker,
+            initargs=(ClutterEpisodeRunner, dict(env_kwargs), dict(policies)),
             chunk=1,
             progress=bar.update if bar is not None else None,
         )
     finally:
-        _close_worker()
+        close_worker()
         if bar is not None:
             bar.close()
     per_policy = {name: [r[name] for r in records] for name in policies}

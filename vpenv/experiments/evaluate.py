@@ -31,13 +31,9 @@ from vpenv.experiments.clutter_evaluate import (
     format_clutter_table,
     save_clutter_results,
 )
+from vpenv.experiments.episode_workers import close_worker, init_worker, run_in_worker
 from vpenv.experiments.stats import DEFAULT_TOPN, summarise_episodes, topn_curve
 from vpenv.timing import ms_since
-
-# -- one worker's state ---------------------------------------------------------------------
-# A worker (pool process, Ray worker, or this process with one local worker) builds its env and
-# policies once per evaluation (:func:`_init_worker`) and keeps them here for its episodes.
-_WORKER: dict[str, Any] = {}
 
 #: Episodes per Ray task (each runs every policy: a task lasts seconds).
 EPISODES_PER_TASK = 4
@@ -105,21 +101,6 @@ class EpisodeRunner:
 
     def close(self) -> None:
         self.env.close()
-
-
-def _init_worker(env_kwargs: Mapping[str, Any], policies: Mapping[str, str]) -> None:
-    _close_worker()  # a Ray worker keeps its process between evaluations
-    _WORKER["runner"] = EpisodeRunner(env_kwargs, policies)
-
-
-def _run_in_worker(episode_seed: int) -> dict[str, dict]:
-    return _WORKER["runner"].run(episode_seed)
-
-
-def _close_worker() -> None:
-    runner = _WORKER.pop("runner", None)
-    if runner is not None:
-        runner.close()
 
 
 def _check_object_set(env_kwargs: Mapping[str, Any]) -> None:
@@ -231,15 +212,15 @@ def evaluate_policies(
     bar = _progress_bar(len(seeds), progress)
     try:
         records: list[dict[str, dict]] = engine.map(
-            _run_in_worker,
+            run_in_worker,
             seeds,
-            init=_init_worker,
-            initargs=(env_kwargs, named),
+            init=init_worker,
+            initargs=(EpisodeRunner, env_kwargs, named),
             chunk=EPISODES_PER_TASK,
             progress=bar.update if bar is not None else None,
         )
     finally:
-        _close_worker()  # the env this process built when it ran the episodes itself
+        close_worker()  # the env this process built when it ran the episodes itself
         if bar is not None:
             bar.close()
     wall = time.perf_counter() - start
