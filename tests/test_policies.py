@@ -119,9 +119,9 @@ def test_make_policy_specs_and_errors():
         parse_policy_spec("clever")
     with pytest.raises(ValueError, match="learned:PATH"):
         parse_policy_spec("learned")
-    with pytest.raises(ValueError, match="no feasible view"):
+    with pytest.raises(ValueError, match="no feasible view"):  # choose_view has nothing to choose; act answers 0
         obs, _, _ = _synthetic_obs(np.random.default_rng(0), k=3, masked=3)
-        HeadOnPolicy(spaces.Discrete(3)).act(obs)
+        HeadOnPolicy(spaces.Discrete(3)).choose_view(obs)
 
 
 def test_make_policy_missing_module_is_a_clear_error(monkeypatch):
@@ -129,3 +129,21 @@ def test_make_policy_missing_module_is_a_clear_error(monkeypatch):
     monkeypatch.setitem(POLICY_REGISTRY, "smart", ("vpenv.policies.not_written_yet", "SmartPolicy"))
     with pytest.raises(ImportError, match="policy 'smart' needs module vpenv.policies.not_written_yet"):
         make_policy("smart", None)
+
+
+def test_policies_answer_an_observation_without_a_feasible_view_with_view_0():
+    """robot="panda" with no reachable view: the policies still act (the env then ends the
+    episode with reward 0 and info["no_feasible_view"]), so an evaluation goes on."""
+    rng = np.random.default_rng(2)
+    obs, _, _ = _synthetic_obs(rng, k=12, masked=12)
+    from vpenv.policies.smart import SmartPolicy
+
+    for policy in (
+        HeadOnPolicy(spaces.Discrete(12)),
+        RandomPolicy(spaces.Discrete(12)),
+        SmartPolicy(spaces.Discrete(12)),
+    ):
+        policy.reset(seed=0)
+        assert policy.act(obs) == 0
+    continuous = HeadOnPolicy(spaces.Box(-1.0, 1.0, (2,)))
+    assert continuous.act(obs).shape == (2,)

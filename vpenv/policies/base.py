@@ -57,7 +57,11 @@ class BaseViewpointPolicy:
         """Start an episode (deterministic baselines ignore the seed)."""
 
     def act(self, obs: dict[str, NDArray]) -> Any:
-        """The action for ``obs``: the chosen view as the env's action type."""
+        """The action for ``obs``: the chosen view as the env's action type. When no view is
+        feasible (``robot="panda"`` and the arm reaches none), view 0: the env answers it with
+        reward 0 and ``info["no_feasible_view"]``, so an evaluation goes on."""
+        if not view_arrays(obs)[2].any():
+            return self.view_action(obs, 0)
         return self.view_action(obs, self.choose_view(obs))
 
     def choose_view(self, obs: dict[str, NDArray]) -> int:
