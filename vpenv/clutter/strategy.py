@@ -27,13 +27,17 @@ The exact rules (all distances in metres, angles in degrees; :class:`StrategyPar
   ``smart_min_elevation``) at ``smart_standoff`` from the target's grasp centre, ranked by the
   box map's TP - FP value at their angles in the target's grasp frame (the paper used the box
   map for every object in clutter); the best the arm reaches. Detection in the ``roi_radius``
-  (8 cm) ball around the target's centre; the highest-scoring reachable positive is the new
+  (8 cm) ball around the target's centre (candidates whose grasp centre lies in it), the hand
+  search checking collisions against the cloud of the ``context_radius`` (0.2 m) ball, so a hand
+  near the edge of the 8 cm ball still sees the neighbours it would hit;
+  ``target_samples`` (1000) samples are drawn in the 0.2 m ball and those that cannot give a
+  hand in the 8 cm ball are skipped. The highest-scoring reachable positive is the new
   target. No reachable view or no reachable positive: the target stays (``fallback``).
 * **View 3 (alignment).** The camera on the target's approach axis, behind the hand, looking at
   the grasp centre, at the first of ``align_distances`` the arm reaches (the first is the 0.2 m
   minimum range plus 5 cm, so the target's surface stays beyond the minimum range). Candidate
-  generation only (no classifier), in the ``roi_radius`` ball; among the candidates within the
-  target's neighbourhood (2 cm / 20 deg) the one closest to the target
+  generation only (no classifier), on the cloud of the ``context_radius`` ball; among the
+  candidates within the target's neighbourhood (2 cm / 20 deg) the one closest to the target
   (``distance / 2 cm + angle / 20 deg``) that the arm reaches. None: the target stays.
 
 The grasp is executed from the last view's pose (the arm stands where it took its last view),
@@ -54,6 +58,7 @@ from vpenv import geometry
 from vpenv.clutter.world import Attempt, ClutterWorld, View
 from vpenv.grasp.detector import search_candidates
 from vpenv.grasp.grasps import GraspSet
+from vpenv.grasp.sampler import TargetNeighbourhood
 from vpenv.maps.maps import ViewpointMaps
 from vpenv.perception.evaluator import ViewEvaluator
 from vpenv.timing import ms_since
@@ -86,7 +91,7 @@ class StrategyParams:
     first_tries: int = 30
     first_radius: float = 0.35
     first_samples: int = 400
-    target_samples: int = 200
+    target_samples: int = 1000
     height_weight: float = 0.2
     height_scale: float = 0.10
     vertical_weight: float = 0.2
@@ -96,6 +101,7 @@ class StrategyParams:
     smart_min_elevation_deg: float = 10.0
     smart_map: str = "tp_minus_fp"
     roi_radius: float = 0.08
+    context_radius: float = 0.20
     align_distances: tuple[float, ...] = (0.25, 0.30, 0.35, 0.40)
     align_distance: float = 0.02
     align_angle_deg: float = 20.0
@@ -226,7 +232,7 @@ class StrategyRunner:
         for index in np.argsort(-values, kind="stable"):
             answer = self._reach_view(world, positions[index], centre)
             if answer is not None:
-                view = world.look(answer.joints, rng, centre, p.roi_radius)
+                view = world.look(answer.joints, rng, centre, p.context_radius)
                 return view, ViewRecord(2, True, positions[index].tolist(), p.smart_standoff, len(view.cloud))
         return None, ViewRecord(2, False)
 
@@ -239,7 +245,7 @@ class StrategyRunner:
             position = centre - distance * approach
             answer = self._reach_view(world, position, centre)
             if answer is not None:
-                view = world.look(answer.joints, rng, centre, p.roi_radius)
+                view = world.look(answer.joints, rng, centre, p.context_radius)
                 return view, ViewRecord(3, True, position.tolist(), distance, len(view.cloud))
         return None, ViewRecord(3, False)
 
@@ -270,8 +276,10 @@ class StrategyRunner:
 
     def best_near(self, world: ClutterWorld, view: View, target: FloatArray, record: ViewRecord, rng):
         """View 2's detection in the ball: the highest-scoring reachable positive, else ``None``."""
+        p = self.params
         centre = geometry.grasp_centre(target, self.hand.hand_depth)
-        detection, ms = self.near.detect(view.cloud, rng, centre, self.params.roi_radius)
+        ball = TargetNeighbourhood(target, self.hand.hand_depth, p.roi_radius, math.pi)  # any orientation
+        detection, ms = self.near.detect(view.cloud, rng, centre, p.context_radius, neighbourhood=ball)
         record.ms.update(ms)
         positives = detection.candidates.subset(detection.positives)
         record.candidates, record.positives = len(detection.candidates), len(positives)
@@ -287,14 +295,21 @@ class StrategyRunner:
         """View 3's candidates (no classifier): the reachable one closest to ``target``, else ``None``."""
         p = self.params
         centre = geometry.grasp_centre(target, self.hand.hand_depth)
+        near_target = TargetNeighbourhood(
+            target, self.hand.hand_depth, p.align_distance, math.radians(p.align_angle_deg)
+        )
         t0 = time.perf_counter()
         sampler = getattr(self.near.detector, "sampler", None)
         if sampler is not None:
             table = getattr(self.near.detector, "table_height", None)
             palm = getattr(self.near.detector, "palm_thickness", 0.01)
-            candidates = search_candidates(sampler, view.cloud, rng, centre, p.roi_radius, None, None, table, palm).kept
+            candidates = search_candidates(
+                sampler, view.cloud, rng, centre, p.context_radius, None, near_target, table, palm
+            ).kept
         else:  # a detector without a candidate sampler: its candidates, scores ignored
-            candidates = self.near.detect(view.cloud, rng, centre, p.roi_radius)[0].candidates
+            candidates = self.near.detect(view.cloud, rng, centre, p.context_radius, neighbourhood=near_target)[
+                0
+            ].candidates
         record.ms["candidates"] = ms_since(t0)
         record.candidates = len(candidates)
         if len(candidates) == 0:
