@@ -31,3 +31,13 @@ def fail_on_three(x: int) -> int:
     if x == 3:
         raise ValueError("item 3 is bad")
     return x
+
+
+def record_pid_and_sleep(item: tuple[str, float]) -> int:
+    """Write this worker's pid into the folder ``item[0]``, then hold the CPU-free worker for
+    ``item[1]`` seconds (a long work item)."""
+    folder, seconds = item
+    with open(os.path.join(folder, f"{os.getpid()}.pid"), "w") as f:
+        f.write(str(os.getpid()))
+    time.sleep(seconds)
+    return os.getpid()

@@ -229,3 +229,42 @@ def test_two_node_cluster_uses_both_nodes_and_gives_the_same_results(local_build
     finally:
         ray.shutdown()
         cluster.shutdown()
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="PR_SET_PDEATHSIG is Linux's")
+def test_local_pool_workers_die_with_a_killed_job(tmp_path):
+    """A job killed mid-item (SIGKILL: no cleanup runs) leaves no pool worker burning a CPU."""
+    import signal
+    import subprocess
+
+    script = (
+        "import sys; sys.path.insert(0, sys.argv[1])\n"
+        "from _execution_jobs import record_pid_and_sleep\n"
+        "from vpenv.execution import LocalEngine\n"
+        "if __name__ == '__main__':\n"
+        "    LocalEngine(2).map(record_pid_and_sleep, [(sys.argv[2], 60.0), (sys.argv[2], 60.0)])\n"
+    )
+    job = subprocess.Popen([sys.executable, "-c", script, str(TESTS), str(tmp_path)])
+    try:
+        deadline = time.monotonic() + 60
+        while len(list(tmp_path.glob("*.pid"))) < 2 and time.monotonic() < deadline:
+            time.sleep(0.2)
+        pids = [int(p.stem) for p in tmp_path.glob("*.pid")]
+        assert len(pids) == 2, "the workers did not start"
+        job.send_signal(signal.SIGKILL)
+        job.wait(10)
+
+        def alive(pid: int) -> bool:
+            try:
+                os.kill(pid, 0)
+            except ProcessLookupError:
+                return False
+            return True
+
+        deadline = time.monotonic() + 10
+        while any(alive(p) for p in pids) and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert not any(alive(p) for p in pids), "a pool worker outlived its killed job"
+    finally:
+        if job.poll() is None:
+            job.kill()

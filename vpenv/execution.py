@@ -133,6 +133,28 @@ def _start_worker(init: Callable[..., None] | None, initargs: Sequence[Any]) -> 
         init(*initargs)
 
 
+def _die_with_parent() -> None:
+    """Linux: the kernel sends this process SIGTERM when its parent dies (``PR_SET_PDEATHSIG``),
+    so a pool worker never outlives a killed job (it would go on burning a CPU)."""
+    if not sys.platform.startswith("linux"):
+        return
+    import ctypes
+    import signal
+
+    try:
+        ctypes.CDLL(None, use_errno=True).prctl(1, int(signal.SIGTERM))  # 1 = PR_SET_PDEATHSIG
+    except (OSError, AttributeError):  # pragma: no cover - no prctl: the worker just lives on
+        return
+    if os.getppid() == 1:  # the parent died before the call: nothing will signal us
+        os._exit(1)
+
+
+def _start_pool_worker(init: Callable[..., None] | None, initargs: Sequence[Any]) -> None:
+    """First thing in a local pool worker: die with the job's process, then :func:`_start_worker`."""
+    _die_with_parent()
+    _start_worker(init, initargs)
+
+
 def _ordered(
     submit: Callable[[int], Any],
     wait_any: Callable[[list[Any]], Any],
@@ -223,7 +245,7 @@ class LocalEngine(Engine):
         pool = ProcessPoolExecutor(
             max_workers=min(self._workers, len(items)),
             mp_context=mp.get_context("spawn"),
-            initializer=_start_worker,
+            initializer=_start_pool_worker,
             initargs=(init, tuple(initargs)),
         )
 
