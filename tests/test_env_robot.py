@@ -155,3 +155,20 @@ def test_robot_option_errors():
         gym.make("ViewpointGrasp-v0", **{**SMALL, "robot": "baxter"})
     with pytest.raises(ValueError, match="discrete"):
         gym.make("ViewpointGrasp-v0", **{**SMALL, "robot": "panda", "action_type": "continuous"})
+
+
+def test_first_view_target_is_taken_from_a_view_the_arm_reaches():
+    env = gym.make("ViewpointGrasp-v0", **{**ROBOT, "target": "first_view"}).unwrapped
+    checked = 0
+    try:
+        for seed in range(3):
+            env.reset(seed=seed)
+            position = env._ep.target.first_view_position
+            if position is None:  # no target at all is a defined outcome too
+                continue
+            look = np.asarray(env._scene.objects[0].mesh_world.bounds).mean(axis=0)
+            assert env.robot.reach.view(np.asarray(position), look, rolls=4).reachable
+            checked += 1
+        assert checked
+    finally:
+        env.close()

@@ -60,6 +60,8 @@ class FirstViewTarget:
         views: the candidate views (the first view is one of them, around the object's centre).
         roi_radius: the detection ball around the chosen point.
         encode_depth: turns the first view's depth into the observation image, or ``None``.
+        reachable: ``(camera position, look-at) -> bool``, or ``None``; when given (an env on the
+            arm), the first view is drawn among the feasible views it accepts (none: no target).
     """
 
     def __init__(
@@ -69,14 +71,24 @@ class FirstViewTarget:
         roi_radius: float,
         encode_depth: Callable[[NDArray], NDArray[np.uint8]] | None = None,
         tries: int = 3,
+        reachable: Callable[[NDArray, NDArray], bool] | None = None,
     ) -> None:
         self.evaluator, self.views = evaluator, views
         self.roi_radius, self.encode_depth, self.tries = float(roi_radius), encode_depth, int(tries)
+        self.reachable = reachable
 
     def choose(self, scene, placed, truth, rng: np.random.Generator) -> TargetChoice | None:
         look = np.asarray(placed.mesh_world.bounds, dtype=np.float64).mean(axis=0)
+        candidates = np.flatnonzero(self.views.feasible(look))
+        if self.reachable is not None:
+            candidates = np.array(
+                [i for i in candidates if self.reachable(look + self.views.standoff * self.views.directions[i], look)],
+                dtype=np.intp,
+            )
+            if candidates.size == 0:
+                return None
         for _ in range(self.tries):
-            index = int(rng.choice(np.flatnonzero(self.views.feasible(look))))
+            index = int(rng.choice(candidates))
             position = look + self.views.standoff * self.views.directions[index]
             with scene.table_shown(self.encode_depth is not None):  # the depth observation shows the table
                 image = self.evaluator.camera.render(scene, position, look, rng=rng)

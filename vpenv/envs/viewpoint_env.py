@@ -95,7 +95,8 @@ class ViewpointGraspEnv(RebuiltWhenUnpickled, gym.Env):
             self.targets = GroundTruthTarget(sampler, cfg.roi_radius)
         else:
             encode = self._encode_depth if cfg.include_depth else None
-            self.targets = FirstViewTarget(self.evaluator, self.views, cfg.roi_radius, encode)
+            reachable = None if cfg.robot is None else self._first_view_reachable
+            self.targets = FirstViewTarget(self.evaluator, self.views, cfg.roi_radius, encode, reachable=reachable)
         self.ground_truths = GroundTruthCache(self.hand, cfg.gt_cache_size)
         view = {} if cfg.robot is None else ARM_OBSERVER  # farther back to show the arm too
         self.observer = ObserverCamera(width=int(cfg.render_size[0]), height=int(cfg.render_size[1]), **view)
@@ -263,6 +264,10 @@ class ViewpointGraspEnv(RebuiltWhenUnpickled, gym.Env):
             image = self.camera.render(self.scene, position, ep.centre, rng=rng)
         ep.target.first_view_position = position
         return self._encode_depth(image.depth)
+
+    def _first_view_reachable(self, position, look) -> bool:
+        """The wrist camera can take the first view (``robot="panda"``)."""
+        return self.robot.views(np.asarray(position)[None], np.asarray(look), np.ones(1, bool))[0][0]
 
     def _encode_depth(self, depth: NDArray) -> NDArray[np.uint8]:
         s = self.views.standoff
