@@ -11,6 +11,7 @@ import pytest
 
 from vpenv.clutter import Attempt, ClutterConfig, ClutterSession
 from vpenv.clutter.strategy import AttemptPlan
+from vpenv.experiments import clutter_findings as cf
 from vpenv.experiments import clutter_report as cr
 from vpenv.experiments.stats import wilson_ci95
 
@@ -201,15 +202,15 @@ def _paperlike(rates, error="medium"):
 
 
 def test_findings_follow_the_numbers():
-    agree = {v["finding"]: v for v in cr.findings(_paperlike({"1-2-3": 0.9, "1-2": 0.7, "1-3": 0.8, "1": 0.6}))}
+    agree = {v["finding"]: v for v in cf.findings(_paperlike({"1-2-3": 0.9, "1-2": 0.7, "1-3": 0.8, "1": 0.6}))}
     ranking = next(v for f, v in agree.items() if f.startswith("ranking"))
     assert ranking["agrees"] is True and "1-2-3 0.90 > 1-3 0.80 > 1-2 0.70 > 1 0.60" in ranking["evidence"]
     fk = next(v for f, v in agree.items() if f.startswith("the alignment view: fk"))
     assert fk["agrees"] is True
-    reverse = cr.findings(_paperlike({"1-2-3": 0.6, "1-2": 0.7, "1-3": 0.8, "1": 0.9}))
+    reverse = cf.findings(_paperlike({"1-2-3": 0.6, "1-2": 0.7, "1-3": 0.8, "1": 0.9}))
     ranking = next(v for v in reverse if v["finding"].startswith("ranking"))
     assert ranking["agrees"] is False
-    only = cr.findings(_paperlike({"1": 0.5}))  # one strategy: nothing compared, nothing claimed
+    only = cf.findings(_paperlike({"1": 0.5}))  # one strategy: nothing compared, nothing claimed
     assert only == []
 
 
@@ -231,9 +232,9 @@ def test_sweep_and_report(tmp_path):
     assert [p["preset"] for p in info["points"]["1-3"]] == ["none", "medium"]
     assert info["points"]["1"][1]["tcp_rms_mm"] == pytest.approx(5.5)
     assert (tmp_path / "sweep.png").is_file() and "medium (TCP ~5.5 mm)" in info["table"]
-    gains = cr.sweep_findings(by_preset)
+    gains = cf.sweep_findings(by_preset)
     assert "larger at medium" in gains[0]["evidence"]
-    report = cr.write_report(tmp_path / "docs" / "report.md", dirs, sweep_dir=tmp_path).read_text()
+    report = cf.write_report(tmp_path / "docs" / "report.md", dirs, sweep_dir=tmp_path).read_text()
     assert "Command: `vpenv experiment clutter`" in report
     assert "### Table II" in report and "### Table III" in report and "## Error sweep" in report
     assert "](../medium/success_rate.png)" in report and "](../sweep.png)" in report
@@ -262,7 +263,7 @@ def test_vgn_protocol_maps_names_and_settings(tmp_path):
     table = cr.vgn_table_markdown([res])
     assert "| packed | none | smart (strategy 1-2) | 1 | 3 | 100.0 [" in table
     assert "| packed | - | GIGA | - | - | 83.5 | 84.3 | GIGA Table I |" in table and "pile" not in table
-    report = cr.write_report(tmp_path / "report.md", [tmp_path]).read_text()
+    report = cf.write_report(tmp_path / "report.md", [tmp_path]).read_text()
     assert "## VGN/GIGA clutter removal" in report and "not compared as equals" in report
 
 

@@ -113,6 +113,7 @@ def run_clutter_command(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from vpenv.experiments.clutter import run_clutter
+    from vpenv.experiments.clutter_findings import write_report
     from vpenv.experiments.clutter_report import (
         PROTOCOLS,
         protocol_config,
@@ -122,7 +123,6 @@ def run_clutter_command(args: argparse.Namespace) -> int:
         table3_markdown,
         vgn_table_markdown,
         write_outputs,
-        write_report,
     )
 
     prog = "vpenv experiment clutter"
