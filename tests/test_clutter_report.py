@@ -369,3 +369,28 @@ def test_cli_results_do_not_depend_on_workers(tiny_run, tmp_path):
     assert one["run"]["workers"] == 1 and two["run"]["workers"] == 2
     assert cr.deterministic_view(one) == cr.deterministic_view(two)
     assert cr.deterministic_view(cr.load_records(tiny_run)) == cr.deterministic_view(cr.load_records(tmp_path))
+
+
+def test_diagnostics_split_the_attempts_by_what_the_views_did():
+    def attempt(success, fallback, z, error):
+        views = [
+            {"view": 1, "reachable": True, "camera": [0, 0, 0.5]},
+            {"view": 2, "reachable": True, "camera": [0, 0, z]},
+        ]
+        views.append({"view": 3, "reachable": True, "camera": [0, 0, 0.3]})
+        return {
+            "executed": True,
+            "success": success,
+            "fallback": fallback,
+            "views": views,
+            "position_error": error,
+            "intended_true": success,
+            "executed_true": success,
+        }
+
+    d = cr.diagnostics([attempt(True, [], 0.1, 0.004), attempt(False, [], 0.3, 0.006), attempt(True, [3], 0.3, 0.002)])
+    assert d["median_pose_error_mm"] == pytest.approx(4.0)
+    assert d["view3_replaced"] == {"attempts": 2, "successes": 1, "success_rate": 0.5}
+    assert d["view3_kept"] == {"attempts": 1, "successes": 1, "success_rate": 1.0}
+    assert d["view2_camera_low"]["attempts"] == 1 and d["view2_camera_high"]["attempts"] == 2
+    assert d["intended_true_rate"] == pytest.approx(2 / 3)

@@ -128,6 +128,53 @@ def findings(results: Mapping[str, Any]) -> list[dict[str, Any]]:
                 "kinematics are exact)",
             )
         )
+    return out + (_diagnostic_findings(s) if len(measured) >= 2 else [])
+
+
+def _share(d: Mapping[str, Any] | None) -> str:
+    return "-" if not d else f"{d['successes']}/{d['attempts']} = {d['success_rate']:.2f}"
+
+
+def _diagnostic_findings(s: Mapping[str, Any]) -> list[dict[str, Any]]:
+    """Measured lines from :func:`vpenv.experiments.clutter_report.diagnostics` (why the views
+    help or not)."""
+    diag = {n: v.get("diagnostics") or {} for n, v in s.items() if v.get("attempts")}
+    out: list[dict[str, Any]] = []
+    errors = {n: d.get("median_pose_error_mm") for n, d in diag.items()}
+    if any(e is not None for e in errors.values()):
+        out.append(
+            _verdict(
+                "median distance of the executed grasp from the intended one (what the error does to a grasp; "
+                "the alignment view should shrink it)",
+                None,
+                ", ".join(f"{n}: {e:.1f} mm" for n, e in errors.items() if e is not None),
+            )
+        )
+    out.append(
+        _verdict(
+            "intended grasp true on the meshes / executed grasp true on the meshes",
+            None,
+            ", ".join(f"{n}: {d['intended_true_rate']:.2f} / {d['executed_true_rate']:.2f}" for n, d in diag.items()),
+        )
+    )
+    for n, d in diag.items():
+        if "view3_replaced" in d:
+            out.append(
+                _verdict(
+                    f"{n}: success when the alignment view replaced the grasp by its closest candidate vs when "
+                    "it found none close and kept the grasp planned so far",
+                    None,
+                    f"replaced {_share(d['view3_replaced'])}, kept {_share(d['view3_kept'])}",
+                )
+            )
+        if "view2_camera_low" in d:
+            out.append(
+                _verdict(
+                    f"{n}: success with the smart view's camera below vs at or above 0.2 m over the table",
+                    None,
+                    f"below {_share(d['view2_camera_low'])}, above {_share(d['view2_camera_high'])}",
+                )
+            )
     return out
 
 
@@ -221,11 +268,20 @@ def _link(path: Path, report_dir: Path) -> str:
     return Path(os.path.relpath(path.resolve(), report_dir.resolve())).as_posix()
 
 
+def _pool_words(c: Mapping[str, Any]) -> str:
+    """The pool a config names, in words (:func:`vpenv.clutter.rounds.make_pool`)."""
+    if c.get("objects") is None:
+        return f"the fitting pool: boxes, cylinders and meshes at most {c.get('fit_width', 0.07) * 100:.0f} cm across"
+    if c["objects"] == "default":
+        return f"the pile's default mix, {c['split']} split"
+    return f"{c['objects']}, {c['split']} split"
+
+
 def _config_line(res: Mapping[str, Any]) -> str:
     c = res["config"]
     stops = [
         f"cleared, {c['max_same_failures']} identical failures on one object, {c['max_empty']} empty attempts in a row",
-        f"{c['max_attempts'] or 3 * c['num_objects']} grasps made",
+        f"{c['max_attempts'] or 3 * c['num_objects']} grasps made in the round",
     ]
     if c.get("max_failures_in_row"):
         stops.append(f"{c['max_failures_in_row']} failed grasps in a row")
@@ -233,7 +289,7 @@ def _config_line(res: Mapping[str, Any]) -> str:
     run = res.get("run") or {}
     return (
         f"protocol `{c['protocol']}`, error `{c['error']}`, {c['num_objects']} objects of a pool of {c['pool_size']} "
-        f"({c['objects'] or 'default mix'}, {c['split']} split), layout {c['layout']}, noise `{c['noise']}`, "
+        f"({_pool_words(c)}), layout {c['layout']}, noise `{c['noise']}`, "
         f"detector `{c['detector']}`, first view {c['strategy']['first_view']}, seed {c['seed']}, "
         f"{c['rounds']} round(s) per strategy; a round stops when: {'; '.join(stops)}."
         + (f" Wall time {wall / 60:.1f} min" if wall is not None else "")
@@ -288,7 +344,8 @@ def write_report(
         for name in ("success_rate.png", "failures_by_type.png"):
             if (d / name).is_file():
                 lines.append(f"![{name}]({_link(d / name, report_dir)})")
-        lines += ["", f"Data: `{_link(d / 'results.json', report_dir)}`, `attempts.jsonl`, `rounds.jsonl`.", ""]
+        kept = [f for f in ("results.json", "attempts.jsonl", "rounds.jsonl", "tables.md") if (d / f).is_file()]
+        lines += ["", "Data: " + ", ".join(f"`{_link(d / f, report_dir)}`" for f in kept) + ".", ""]
     if vgn_runs:
         lines += [
             "## VGN/GIGA clutter removal",

@@ -222,8 +222,51 @@ def summarise_strategy(records: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
         "stops": dict(sorted(stops.items())),
         "fallbacks": dict(sorted(fallbacks.items())),
     }
+    out["diagnostics"] = diagnostics(executed)
     if unattributed:
         out["unattributed_failures"] = unattributed
+    return out
+
+
+def _split(attempts: Sequence[Mapping[str, Any]], test) -> dict[str, Any]:
+    chosen = [a for a in attempts if test(a)]
+    k = sum(1 for a in chosen if a["success"])
+    return {"attempts": len(chosen), "successes": k, "success_rate": _rate(k, len(chosen))}
+
+
+def diagnostics(executed: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
+    """Why the views help or not, from one strategy's executed attempts:
+
+    * ``median_pose_error_mm``: the executed grasp's distance from the intended one (what the
+      kinematic and calibration error did to the grasp; 0 without error);
+    * ``intended_true_rate`` / ``executed_true_rate``: attempts whose intended / executed grasp
+      is true on the meshes;
+    * ``view3_replaced`` / ``view3_kept``: attempts where the alignment view replaced the grasp
+      by its closest candidate / found none and kept the grasp planned so far;
+    * ``view2_camera_low`` / ``view2_camera_high``: attempts whose smart view's camera stood
+      below / at or above 0.2 m over the table.
+    """
+    errors = sorted(float(a["position_error"]) for a in executed if a.get("position_error") is not None)
+    errors = [e for e in errors if np.isfinite(e)]
+    n = len(executed)
+
+    def took(a: Mapping[str, Any], view: int) -> bool:
+        return any(v.get("view") == view and v.get("reachable") for v in a.get("views", []))
+
+    def camera_z(a: Mapping[str, Any]) -> float:
+        return next((v["camera"][2] for v in a.get("views", []) if v.get("view") == 2 and v.get("camera")), np.nan)
+
+    out: dict[str, Any] = {
+        "median_pose_error_mm": float(np.median(errors) * 1e3) if errors else None,
+        "intended_true_rate": _rate(sum(1 for a in executed if a.get("intended_true")), n),
+        "executed_true_rate": _rate(sum(1 for a in executed if a.get("executed_true")), n),
+    }
+    if any(took(a, 3) for a in executed):
+        out["view3_replaced"] = _split(executed, lambda a: took(a, 3) and 3 not in a.get("fallback", []))
+        out["view3_kept"] = _split(executed, lambda a: 3 in a.get("fallback", []))
+    if any(took(a, 2) for a in executed):
+        out["view2_camera_low"] = _split(executed, lambda a: took(a, 2) and camera_z(a) < 0.2)
+        out["view2_camera_high"] = _split(executed, lambda a: took(a, 2) and camera_z(a) >= 0.2)
     return out
 
 
