@@ -138,7 +138,9 @@ def _share(d: Mapping[str, Any] | None) -> str:
 def _diagnostic_findings(s: Mapping[str, Any]) -> list[dict[str, Any]]:
     """Measured lines from :func:`vpenv.experiments.clutter_report.diagnostics` (why the views
     help or not)."""
-    diag = {n: v.get("diagnostics") or {} for n, v in s.items() if v.get("attempts")}
+    diag = {n: v["diagnostics"] for n, v in s.items() if v.get("attempts") and v.get("diagnostics")}
+    if not diag:  # results written before the diagnostics existed
+        return []
     out: list[dict[str, Any]] = []
     errors = {n: d.get("median_pose_error_mm") for n, d in diag.items()}
     if any(e is not None for e in errors.values()):
