@@ -96,7 +96,8 @@ def test_bad_arguments():
     policy = SmartPolicy(spaces.Discrete(8), maps={"box": vm})
     obs, _ = _obs(np.random.default_rng(0), k=8, mask=np.zeros(8, bool))
     with pytest.raises(ValueError, match="no feasible view"):
-        policy.act(obs)
+        policy.choose_view(obs)
+    assert policy.act(obs) == 0  # act answers view 0 (the env ends such an episode with reward 0)
     assert set(MAP_NAMES) == set(vm.maps)
 
 
