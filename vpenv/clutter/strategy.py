@@ -141,7 +141,8 @@ def target_utility(grasps: GraspSet, hand_depth: float, params: StrategyParams) 
 
 @dataclass
 class ViewRecord:
-    """What one view of an attempt did (for the per-attempt records)."""
+    """What one view of an attempt did (for the per-attempt records); ``score``: the detector's
+    score of the grasp the view chose (``None``: none chosen, or view 3's unscored candidate)."""
 
     view: int
     reachable: bool
@@ -151,6 +152,7 @@ class ViewRecord:
     candidates: int = 0
     positives: int = 0
     chosen: bool = False
+    score: float | None = None
     ms: dict[str, float] = field(default_factory=dict)
 
 
@@ -250,9 +252,9 @@ class StrategyRunner:
         return None, ViewRecord(3, False)
 
     # -- selection -----------------------------------------------------------------------------
-    def _first_reachable(
-        self, world: ClutterWorld, view: View, grasps: GraspSet, order: NDArray[np.intp]
-    ) -> int | None:
+    def first_plannable(self, world: ClutterWorld, view: View, grasps: GraspSet, order: NDArray[np.intp]) -> int | None:
+        """The first of ``grasps`` in ``order`` (at most ``ik_checks`` asked) that the arm can
+        plan (:meth:`ClutterWorld.plannable`), else ``None``."""
         for index in order[: self.params.ik_checks]:
             if world.plannable(grasps.poses[index], view):
                 return int(index)
@@ -268,10 +270,10 @@ class StrategyRunner:
         if len(positives) == 0:
             return None
         order = np.argsort(-target_utility(positives, self.hand.hand_depth, p), kind="stable")
-        index = self._first_reachable(world, view, positives, order)
+        index = self.first_plannable(world, view, positives, order)
         if index is None:
             return None
-        record.chosen = True
+        record.chosen, record.score = True, float(positives.scores[index])
         return positives.poses[index].copy()
 
     def best_near(self, world: ClutterWorld, view: View, target: FloatArray, record: ViewRecord, rng):
@@ -285,10 +287,10 @@ class StrategyRunner:
         record.candidates, record.positives = len(detection.candidates), len(positives)
         if len(positives) == 0:
             return None
-        index = self._first_reachable(world, view, positives, np.argsort(-positives.scores, kind="stable"))
+        index = self.first_plannable(world, view, positives, np.argsort(-positives.scores, kind="stable"))
         if index is None:
             return None
-        record.chosen = True
+        record.chosen, record.score = True, float(positives.scores[index])
         return positives.poses[index].copy()
 
     def aligned(self, world: ClutterWorld, view: View, target: FloatArray, record: ViewRecord, rng):
@@ -319,7 +321,7 @@ class StrategyRunner:
         close = (distance <= p.align_distance) & (angle <= math.radians(p.align_angle_deg))
         cost = distance / p.align_distance + angle / math.radians(p.align_angle_deg)
         order = np.flatnonzero(close)[np.argsort(cost[close], kind="stable")]
-        index = self._first_reachable(world, view, candidates, order)
+        index = self.first_plannable(world, view, candidates, order)
         if index is None:
             return None
         record.chosen = True

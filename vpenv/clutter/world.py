@@ -23,7 +23,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
-from vpenv.geometry import invert_pose
+from vpenv.geometry import invert_pose, rotation_angle
 from vpenv.grasp.clutter_truth import NO_OBJECT, SEVERAL_OBJECTS, ClutterGroundTruth
 from vpenv.grasp.grasps import GraspSet
 from vpenv.perception.cloud import scene_cloud
@@ -196,12 +196,15 @@ class ClutterWorld:
             self._truth = (revision, truth)
         return self._truth[1]
 
+    def _between(self, truth: ClutterGroundTruth, pose: FloatArray) -> tuple[bool, int]:
+        """``(clutter label, index of the object between the fingers or a negative code)``."""
+        details = truth.label_details(GraspSet(np.asarray(pose, dtype=np.float64).reshape(1, 4, 4), np.zeros(1)))
+        return bool(details.label[0]), int(details.between[0])
+
     def object_between(self, truth: ClutterGroundTruth, pose: FloatArray) -> tuple[bool, str]:
         """``(label, name of the object between the fingers or "")`` of one grasp pose."""
-        details = truth.label_details(GraspSet(np.asarray(pose, dtype=np.float64)[None], np.zeros(1)))
-        index = int(details.between[0])
-        name = "" if index in (NO_OBJECT, SEVERAL_OBJECTS) else self.objects[index].model.name
-        return bool(details.label[0]), name
+        label, index = self._between(truth, pose)
+        return label, ("" if index in (NO_OBJECT, SEVERAL_OBJECTS) else self.objects[index].model.name)
 
     def grasped_object(self, pose: FloatArray, view: View | None = None):
         """The pile object between the fingers of ``pose`` (a pose in ``view``'s believed frame;
@@ -211,8 +214,7 @@ class ClutterWorld:
         pose = np.asarray(pose, dtype=np.float64).reshape(4, 4)
         if view is not None:
             pose = invert_pose(view.transform) @ pose
-        details = self.ground_truth().label_details(GraspSet(pose[None], np.zeros(1)))
-        index = int(details.between[0])
+        index = self._between(self.ground_truth(), pose)[1]
         return self.objects[index] if index >= 0 else None
 
     def plannable(self, pose: FloatArray, view: View | None = None) -> bool:
@@ -256,8 +258,7 @@ class ClutterWorld:
         if outcome.executed is not None:
             executed_true = self.object_between(truth, outcome.executed)[0]
             position_error = float(np.linalg.norm(outcome.executed[:3, 3] - intended[:3, 3]))
-            cos = (np.trace(outcome.executed[:3, :3].T @ intended[:3, :3]) - 1.0) / 2.0
-            angle_error = float(np.arccos(np.clip(cos, -1.0, 1.0)))
+            angle_error = float(rotation_angle(outcome.executed[:3, :3], intended[:3, :3]))
         aimed = None if target is None else target.body_id  # the target itself moving is no knock
         knocked = [
             names[body]

@@ -54,14 +54,12 @@ from vpenv.clutter import ClutterConfig, ClutterSession
 from vpenv.clutter.world import round_errors
 from vpenv.envs.clutter_views import (
     ExecuteByDefault,
-    RecordingEvaluator,
     TargetViews,
     attempt_info,
     fuse_clouds,
     height_image,
     make_observation_space,
     score_feature,
-    score_of,
     split_options,
 )
 from vpenv.timing import ms_since
@@ -99,7 +97,6 @@ class ViewpointGraspClutterEnv(gym.Env):
             self.num_candidates, self.max_views, self.options.include_depth, self.options.depth_obs_size
         )
         self._c = self.clutter
-        self.runner.full = self._first = RecordingEvaluator(self.runner.full)  # keeps view 1's detection
         self.world = self.session.world(0)  # one world for every episode: each reset pours again
         self.last_timings: dict[str, float] = {}
         self._ep: dict[str, Any] | None = None
@@ -142,7 +139,7 @@ class ViewpointGraspClutterEnv(gym.Env):
         ep.update(chosen=np.zeros(self.num_candidates, bool), grasp=grasp, grasp_view=view, score=None)
         if grasp is not None:
             ep["views"].append(view)
-            ep["score"] = score_of(self._first.last, grasp)
+            ep["score"] = record.score
         self._ep = ep
         self._update_views()
         self.last_timings = {"reset": ms_since(t0)}
@@ -235,12 +232,10 @@ class ViewpointGraspClutterEnv(gym.Env):
         cloud = fuse_clouds([v.cloud for v in ep["views"]], view.position)
         detection, _ = self.runner.near.detect(cloud, rng, centre, p.roi_radius)
         positives = detection.candidates.subset(detection.positives)
-        updated = False
-        for i in np.argsort(-positives.scores, kind="stable")[: p.ik_checks]:
-            if self.world.plannable(positives.poses[i], view):
-                ep["grasp"], ep["grasp_view"], ep["score"] = positives.poses[i].copy(), view, float(positives.scores[i])
-                updated = True
-                break
+        i = self.runner.first_plannable(self.world, view, positives, np.argsort(-positives.scores, kind="stable"))
+        updated = i is not None
+        if updated:
+            ep["grasp"], ep["grasp_view"], ep["score"] = positives.poses[i].copy(), view, float(positives.scores[i])
         self._update_views()
         return updated
 

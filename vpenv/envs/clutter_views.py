@@ -228,31 +228,3 @@ def attempt_info(attempt: Attempt) -> dict[str, Any]:
 def score_feature(score: float | None) -> float:
     """The ``grasp_score`` entry: ``tanh(score / SCORE_SCALE)``, -1 without a grasp."""
     return -1.0 if score is None else float(np.tanh(score / SCORE_SCALE))
-
-
-class RecordingEvaluator:
-    """A :class:`~vpenv.perception.ViewEvaluator` that keeps its last detection (the env reads
-    view 1's target score from it: :meth:`StrategyRunner.choose_target` returns the pose only)."""
-
-    def __init__(self, evaluator) -> None:
-        self._inner = evaluator
-        self.last = None
-
-    def detect(self, *args: Any, **kwargs: Any):
-        """The evaluator's ``detect``, remembered."""
-        detection, ms = self._inner.detect(*args, **kwargs)
-        self.last = detection
-        return detection, ms
-
-    def __getattr__(self, name: str) -> Any:
-        if name == "_inner":  # not set yet (copy, unpickling)
-            raise AttributeError(name)
-        return getattr(self._inner, name)
-
-
-def score_of(detection, pose: FloatArray) -> float | None:
-    """The score of the candidate of ``detection`` whose pose is ``pose`` (``None`` if none is)."""
-    if detection is None or len(detection.candidates) == 0:
-        return None
-    same = np.flatnonzero(np.all(detection.candidates.poses == np.asarray(pose)[None], axis=(1, 2)))
-    return float(detection.candidates.scores[same[0]]) if same.size else None
