@@ -1,8 +1,10 @@
 """``python -m vpenv.bench env``: ViewpointGrasp-v0 throughput.
 
 Prints, from one run: episodes per second of one env (reset + one step per episode, random
-feasible views), the same with ``gym.make_vec(..., vectorization_mode="async")`` and
-``--workers`` spawned workers (one torch thread each), the mean per-stage milliseconds from
+feasible views) and the same with ``gym.make_vec(..., vectorization_mode="async")`` and
+``--workers`` spawned workers (one torch thread each; Gymnasium's next-step autoreset, then
+same-step; blocks of ``--block`` episodes of the three alternate, so that drift on a shared
+machine falls on all alike), the mean per-stage milliseconds from
 ``info["timings"]``, the ratio of step time to render time (how much of a step is detection
 and labelling rather than rendering), and the gaussian noise model's cost on top of a render.
 
@@ -14,7 +16,13 @@ those of a training run that has seen each object once; ``--no-preload`` times t
 ``noise_ms`` (and ``noise_scene_render_ms``, the noise-free render of the scene it is measured
 on), ``episodes_per_s`` (1 env), ``async{W}_episodes_per_s``, the ratios ``reset_over_step``,
 ``step_over_render``, ``noise_over_render`` (over the render of the same scene),
-``noise_over_env_render`` (over the env's own ``render_ms``) and ``async{W}_over_1env``,
+``noise_over_env_render`` (over the env's own ``render_ms``) and ``async{W}_over_1env``; the
+same-step autoreset run (``async{W}_same_step_episodes_per_s`` and ``_over_1env``); the
+``async{W}_lockstep_bound`` (:func:`lockstep_bound` of one env's episode times: what any vector env
+that waits for its slowest sub-env at every step could reach, and the same
+``_without_classification``); ``step_std_ms``; ``classification`` (:func:`classification_limits`:
+images a step, MFLOP each, this CPU's float32 rate and the floor it gives) with
+``step_at_classification_floor_over_render`` and ``step_without_classification_over_render``;
 ``preload`` (objects, pools built, seconds), and what the run had to work with:
 ``single_env_cpu_share`` and ``async_worker_cpu_share`` (CPU seconds the env, the workers got per
 wall second: at most 1 and ``W``) and the load averages before and after (other processes on the
@@ -28,6 +36,7 @@ import os
 import time
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from vpenv.bench._output import write_figures
 from vpenv.commands._args import image_size
@@ -37,9 +46,20 @@ HELP = "ViewpointGrasp-v0 steps per second (1 env, async make_vec x2) and the st
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--steps", type=int, default=30, help="episodes (one step each) per measurement (default: 30)")
+    parser.add_argument(
+        "--steps",
+        type=int,
+        default=400,
+        help="episodes (one step each) per measurement (default: 400: a step's cost varies several-fold)",
+    )
     add_env_arguments(parser)
     parser.add_argument("--workers", type=int, default=2, help="async make_vec workers (default: 2)")
+    parser.add_argument(
+        "--block",
+        type=int,
+        default=50,
+        help="episodes per block: the single env's and each vector env's blocks alternate (default: 50)",
+    )
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument(
         "--no-preload",
@@ -123,6 +143,101 @@ def preload_figures(env) -> dict:
     }
 
 
+def lockstep_bound(episode_s: ArrayLike, workers: int) -> float:
+    """How many times one env's episodes per second a vector env of ``workers`` sub-envs that
+    step in lockstep can reach at most, when its episodes cost what ``episode_s`` (one env's
+    measured reset + step times) holds: ``workers * mean(x) / E[max of workers draws of x]``.
+
+    Each lockstep call waits for the slowest of its sub-envs; the expectation is exact over the
+    empirical distribution (no resampling) and ignores the pipes and the main process, so a real
+    vector env stays below it.
+    """
+    x = np.sort(np.asarray(episode_s, dtype=np.float64).reshape(-1))
+    if len(x) == 0 or workers < 1 or not np.all(np.isfinite(x)) or x[0] < 0:
+        raise ValueError("episode_s must hold finite, non-negative times, and workers must be positive")
+    k = np.arange(1, len(x) + 1) / len(x)
+    expected_max = float(np.sum(x * (k**workers - (k - 1.0 / len(x)) ** workers)))
+    return workers * float(x.mean()) / expected_max if expected_max > 0 else float(workers)
+
+
+def classification_limits(mean_images: float, channels: int) -> dict[str, float]:
+    """The float32 classification floor of a step: ``mean_images`` LeNet passes at this CPU's
+    single-thread float32 matrix-product rate, measured now (:func:`~vpenv.bench.detect.measure_conv_throughput`)."""
+    from vpenv.bench.detect import lenet_flops, measure_conv_throughput
+
+    measured = measure_conv_throughput(channels)
+    flop = sum(lenet_flops(channels).values())
+    return {
+        "images_per_step": float(mean_images),
+        "mflop_per_image": flop / 1e6,
+        "float32_matmul_gflops": measured["float32_matmul_gflops"],
+        "float32_conv_gflops": measured["float32_conv_gflops"],
+        "classification_floor_ms": float(mean_images) * flop / 1e6 / measured["float32_matmul_gflops"],
+    }
+
+
+class _VectorRun:
+    """``gym.make_vec(..., "async")`` with ``workers`` spawned workers of one torch thread each,
+    in next-step (Gymnasium's default) or same-step autoreset mode, timed in blocks of episodes
+    (one view each) so that its blocks can alternate with the single env's."""
+
+    def __init__(self, gym, kwargs: dict, args: argparse.Namespace, same_step: bool, rng) -> None:
+        from gymnasium.vector import AutoresetMode
+
+        mode = AutoresetMode.SAME_STEP if same_step else AutoresetMode.NEXT_STEP
+        previous = os.environ.get("OMP_NUM_THREADS")
+        os.environ["OMP_NUM_THREADS"] = "1"  # the workers, spawned now, inherit it: one torch thread each
+        try:
+            self.vec = gym.make_vec(
+                "ViewpointGrasp-v0",
+                num_envs=args.workers,
+                vectorization_mode="async",
+                vector_kwargs={"context": "spawn", "autoreset_mode": mode},
+                **kwargs,
+            )
+        finally:
+            if previous is None:
+                os.environ.pop("OMP_NUM_THREADS", None)
+            else:
+                os.environ["OMP_NUM_THREADS"] = previous
+        self.same_step, self.rng, self.workers = same_step, rng, args.workers
+        self.pids = [p.pid for p in getattr(self.vec, "processes", [])]
+        self.episodes, self.wall, self.cpu = 0, 0.0, 0.0
+        if not args.no_preload:
+            self.vec.call("preload")
+        self.obs, _ = self.vec.reset(seed=args.seed)
+        self._episode()  # warm-up
+
+    def _episode(self) -> None:
+        actions = np.array([int(self.rng.choice(np.flatnonzero(m))) for m in self.obs["action_mask"]])
+        self.obs, *_ = self.vec.step(actions)  # one view: every sub-env terminates (max_views=1)
+        if not self.same_step:
+            self.obs, *_ = self.vec.step(np.zeros(self.workers, dtype=np.int64))  # autoreset step: actions ignored
+
+    def block(self, episodes: int) -> None:
+        """Run at least ``episodes`` episodes (whole rounds of ``workers``), timed."""
+        rounds = max(1, -(-episodes // self.workers))
+        cpu0 = _cpu_seconds(self.pids)
+        start = time.perf_counter()
+        for _ in range(rounds):
+            self._episode()
+        self.wall += time.perf_counter() - start
+        cpu1 = _cpu_seconds(self.pids)
+        self.cpu = None if cpu0 is None or cpu1 is None or self.cpu is None else self.cpu + cpu1 - cpu0
+        self.episodes += rounds * self.workers
+
+    @property
+    def episodes_per_s(self) -> float:
+        return self.episodes / self.wall
+
+    @property
+    def cpu_share(self) -> float | None:
+        return None if self.cpu is None else self.cpu / self.wall
+
+    def close(self) -> None:
+        self.vec.close()
+
+
 def run(args: argparse.Namespace) -> int:
     import gymnasium as gym
     import torch
@@ -130,6 +245,8 @@ def run(args: argparse.Namespace) -> int:
     import vpenv  # noqa: F401  (registers the env)
     from vpenv.envs.viewpoint_env import ViewpointGraspEnv
 
+    if args.steps < 1 or args.block < 1 or args.workers < 1:
+        raise SystemExit("--steps, --block and --workers must be positive")
     torch.set_num_threads(1)
     kwargs = env_kwargs(args)
     rng = np.random.default_rng(args.seed)
@@ -139,83 +256,76 @@ def run(args: argparse.Namespace) -> int:
     preloaded = None if args.no_preload else preload_figures(env)
     obs, _ = env.reset(seed=args.seed)
     env.step(int(np.flatnonzero(obs["action_mask"])[0]))  # warm-up (classifier, caches)
+    channels = getattr(getattr(env.detector, "classifier", None), "channels", None)
+    runs: list[_VectorRun] = []
     stages: dict[str, list[float]] = {}
-    step_s, reset_s = [], []
-    start, cpu_start = time.perf_counter(), time.process_time()
-    for i in range(args.steps):
-        t0 = time.perf_counter()
-        obs, _ = env.reset(seed=args.seed + 1 + i)
-        t1 = time.perf_counter()
-        _, _, _, _, info = env.step(int(rng.choice(np.flatnonzero(obs["action_mask"]))))
-        t2 = time.perf_counter()
-        reset_s.append(t1 - t0)
-        step_s.append(t2 - t1)
-        for k, v in info["timings"].items():
-            stages.setdefault(k, []).append(v)
-    single_wall = time.perf_counter() - start
-    single_cpu = time.process_time() - cpu_start
-    env.close()
-
-    previous = os.environ.get("OMP_NUM_THREADS")
-    os.environ["OMP_NUM_THREADS"] = "1"  # the workers, spawned now, inherit it: one torch thread each
+    step_s, reset_s, images = [], [], []
+    single_wall = single_cpu = 0.0
+    w = args.workers
     try:
-        vec = gym.make_vec(
-            "ViewpointGrasp-v0",
-            num_envs=args.workers,
-            vectorization_mode="async",
-            vector_kwargs={"context": "spawn"},
-            **kwargs,
-        )
+        runs = [_VectorRun(gym, kwargs, args, same_step, rng) for same_step in (False, True)]
+        # Blocks of each alternate, so that the machine's drift (other tenants, clocks) falls on
+        # all three alike: the ratios compare like with like.
+        for start_episode in range(0, args.steps, args.block):
+            start, cpu_start = time.perf_counter(), time.process_time()
+            for i in range(start_episode, min(args.steps, start_episode + args.block)):
+                t0 = time.perf_counter()
+                obs, _ = env.reset(seed=args.seed + 1 + i)
+                t1 = time.perf_counter()
+                _, _, _, _, info = env.step(int(rng.choice(np.flatnonzero(obs["action_mask"]))))
+                t2 = time.perf_counter()
+                reset_s.append(t1 - t0)
+                step_s.append(t2 - t1)
+                images.append(info["detections"])  # the detector images and classifies the kept candidates
+                for k in set(stages) | set(info["timings"]):
+                    stages.setdefault(k, [0.0] * i).append(info["timings"].get(k, 0.0))
+            single_wall += time.perf_counter() - start
+            single_cpu += time.process_time() - cpu_start
+            for run_ in runs:
+                run_.block(min(args.block, args.steps - start_episode))
     finally:
-        if previous is None:
-            os.environ.pop("OMP_NUM_THREADS", None)
-        else:
-            os.environ["OMP_NUM_THREADS"] = previous
-    pids = [p.pid for p in getattr(vec, "processes", [])]
-    if not args.no_preload:
-        vec.call("preload")
-    obs, _ = vec.reset(seed=args.seed)
-    rounds = max(1, args.steps // args.workers)
-
-    def act(o):
-        return np.array([int(rng.choice(np.flatnonzero(m))) for m in o["action_mask"]])
-
-    vec.step(act(obs))  # warm-up episode: every sub-env terminates (max_views=1)
-    obs, *_ = vec.step(np.zeros(args.workers, dtype=np.int64))  # next-step autoreset: actions ignored
-    cpu0 = _cpu_seconds(pids)
-    start = time.perf_counter()
-    done_steps = 0
-    for _ in range(rounds):
-        vec.step(act(obs))  # one view per episode: terminates every sub-env
-        obs, *_ = vec.step(np.zeros(args.workers, dtype=np.int64))  # autoreset step (next-step mode)
-        done_steps += args.workers
-    vec_wall = time.perf_counter() - start
-    cpu1 = _cpu_seconds(pids)
-    vec.close()
+        env.close()
+        for run_ in runs:
+            run_.close()
+    async_per_s, same_per_s = (run_.episodes_per_s for run_ in runs)
+    worker_share = runs[0].cpu_share
     noise, noise_render = noise_ms(kwargs)
     load_after = os.getloadavg() if hasattr(os, "getloadavg") else None
 
     mean_stage = {k: float(np.mean(v)) for k, v in stages.items()}
-    w = args.workers
     episodes_per_s = args.steps / single_wall
-    async_per_s = done_steps / vec_wall
+    episode_s = np.asarray(reset_s) + np.asarray(step_s)
+    classification_s = 1e-3 * np.asarray(stages.get("classification", [0.0] * args.steps))
+    limits = None if channels is None else classification_limits(float(np.mean(images)), channels)
+    render = mean_stage["render"]
     figures = {
         "config": {**kwargs, "steps": args.steps, "workers": w, "torch_threads": 1},
         "reset_ms": 1e3 * float(np.mean(reset_s)),
         "step_ms": 1e3 * float(np.mean(step_s)),
-        "render_ms": mean_stage["render"],
+        "step_std_ms": 1e3 * float(np.std(step_s)),
+        "render_ms": render,
         "noise_ms": noise,
         "noise_scene_render_ms": noise_render,
         "noise_over_render": noise / noise_render,
-        "noise_over_env_render": noise / mean_stage["render"],
+        "noise_over_env_render": noise / render,
         "reset_over_step": float(np.mean(reset_s) / np.mean(step_s)),
         "preload": preloaded,
         "episodes_per_s": episodes_per_s,
         f"async{w}_episodes_per_s": async_per_s,
-        "step_over_render": mean_stage["total"] / mean_stage["render"],
+        f"async{w}_same_step_episodes_per_s": same_per_s,
+        "step_over_render": mean_stage["total"] / render,
         f"async{w}_over_1env": async_per_s / episodes_per_s,
+        f"async{w}_same_step_over_1env": same_per_s / episodes_per_s,
+        f"async{w}_lockstep_bound": lockstep_bound(episode_s, w),
+        f"async{w}_lockstep_bound_without_classification": lockstep_bound(episode_s - classification_s, w),
+        "step_without_classification_over_render": (mean_stage["total"] - mean_stage.get("classification", 0.0))
+        / render,
+        "classification": limits,
+        "step_at_classification_floor_over_render": None
+        if limits is None
+        else (mean_stage["total"] - mean_stage.get("classification", 0.0) + limits["classification_floor_ms"]) / render,
         "single_env_cpu_share": single_cpu / single_wall,
-        "async_worker_cpu_share": None if cpu0 is None or cpu1 is None else (cpu1 - cpu0) / vec_wall,
+        "async_worker_cpu_share": worker_share,
         "load_average_before": load_before,
         "load_average_after": load_after,
         "stage_ms": mean_stage,
@@ -226,11 +336,18 @@ def run(args: argparse.Namespace) -> int:
         "mean_reset_ms": 1e3 * float(np.mean(reset_s)),
         "async_vec_episodes_per_s": async_per_s,
     }
+    _print_figures(figures, w)
+    if args.json:
+        write_figures(args.json, figures)
+    return 0
+
+
+def _print_figures(figures: dict, w: int) -> None:
     print(f"config: {figures['config']}")
     print(
-        f"1 env: {episodes_per_s:.2f} episodes/s (reset + step); "
-        f"step alone {figures['step_ms']:.1f} ms ({figures['single_env_steps_per_s_step_only']:.2f} steps/s), "
-        f"reset {figures['reset_ms']:.1f} ms"
+        f"1 env: {figures['episodes_per_s']:.2f} episodes/s (reset + step); "
+        f"step alone {figures['step_ms']:.1f} ms (std {figures['step_std_ms']:.1f}; "
+        f"{figures['single_env_steps_per_s_step_only']:.2f} steps/s), reset {figures['reset_ms']:.1f} ms"
     )
     share = figures["async_worker_cpu_share"]
     got = (
@@ -239,22 +356,42 @@ def run(args: argparse.Namespace) -> int:
         else f", the workers got {share:.2f} CPUs (one env got {figures['single_env_cpu_share']:.2f})"
     )
     print(
-        f"make_vec async x{w} (spawn): {async_per_s:.2f} episodes/s, {figures[f'async{w}_over_1env']:.2f}x one env{got}"
+        f"make_vec async x{w} (spawn), next-step autoreset: {figures[f'async{w}_episodes_per_s']:.2f} episodes/s, "
+        f"{figures[f'async{w}_over_1env']:.2f}x one env{got}"
     )
-    print("stage ms (mean over steps): " + ", ".join(f"{k} {v:.1f}" for k, v in mean_stage.items()))
-    print(f"step time / render time: {figures['step_over_render']:.2f}")
     print(
-        f"gaussian noise on top of a render: {noise:.2f} ms, {figures['noise_over_render']:.2f}x the noise-free "
-        f"render of that scene ({noise_render:.2f} ms), {figures['noise_over_env_render']:.2f}x the env's render"
+        f"make_vec async x{w}, same-step autoreset: {figures[f'async{w}_same_step_episodes_per_s']:.2f} episodes/s, "
+        f"{figures[f'async{w}_same_step_over_1env']:.2f}x one env"
+    )
+    print(
+        f"lockstep bound for x{w} (one env's episode times, no transfer costs): {figures[f'async{w}_lockstep_bound']:.2f}x;"
+        f" with classification free: {figures[f'async{w}_lockstep_bound_without_classification']:.2f}x"
+    )
+    print("stage ms (mean over steps): " + ", ".join(f"{k} {v:.1f}" for k, v in figures["stage_ms"].items()))
+    print(
+        f"step time / render time: {figures['step_over_render']:.2f} "
+        f"(without classification {figures['step_without_classification_over_render']:.2f})"
+    )
+    limits = figures["classification"]
+    if limits is not None:
+        print(
+            f"classification floor: {limits['images_per_step']:.1f} images a step x {limits['mflop_per_image']:.1f} MFLOP "
+            f"at {limits['float32_matmul_gflops']:.0f} GFLOP/s (float32 matrix product, one thread) = "
+            f"{limits['classification_floor_ms']:.2f} ms; the step with it: "
+            f"{figures['step_at_classification_floor_over_render']:.2f} renders"
+        )
+    print(
+        f"gaussian noise on top of a render: {figures['noise_ms']:.2f} ms, {figures['noise_over_render']:.2f}x the "
+        f"noise-free render of that scene ({figures['noise_scene_render_ms']:.2f} ms), "
+        f"{figures['noise_over_env_render']:.2f}x the env's render"
     )
     print(f"reset / step: {figures['reset_over_step']:.2f}")
+    preloaded = figures["preload"]
     if preloaded is not None:
         print(
             f"preloaded before timing: {preloaded['objects']} objects in {preloaded['seconds']:.1f} s "
             f"({preloaded['pools_built']} target pools built, the rest read from disk)"
         )
+    load_before, load_after = figures["load_average_before"], figures["load_average_after"]
     if load_before is not None and load_after is not None:
         print(f"load average (1 min) before / after: {load_before[0]:.2f} / {load_after[0]:.2f}")
-    if args.json:
-        write_figures(args.json, figures)
-    return 0
