@@ -32,7 +32,8 @@ def test_cli_writes_the_figures(tmp_path, capsys):
     assert data["config"]["workers"] == 1 and data["config"]["image_size"] == [64, 48]
     assert data["async1_same_step_episodes_per_s"] > 0 and "same-step autoreset" in printed
     assert data["async1_same_step_over_1env"] == data["async1_same_step_episodes_per_s"] / data["episodes_per_s"]
-    assert data["async1_lockstep_bound"] == 1.0  # one sub-env never waits for another
+    assert data["async1_lockstep_bound"] == pytest.approx(1.0)  # one sub-env never waits for another
+    assert data["async1_lockstep_bound_without_classification_and_labels"] == pytest.approx(1.0)
     assert data["step_std_ms"] >= 0 and "lockstep bound" in printed
     limits = data["classification"]  # the untrained classifier is a 3-channel LeNet
     assert limits["mflop_per_image"] == sum(bench_env_flops(3).values()) / 1e6

@@ -20,7 +20,8 @@ on), ``episodes_per_s`` (1 env), ``async{W}_episodes_per_s``, the ratios ``reset
 same-step autoreset run (``async{W}_same_step_episodes_per_s`` and ``_over_1env``); the
 ``async{W}_lockstep_bound`` (:func:`lockstep_bound` of one env's episode times: what any vector env
 that waits for its slowest sub-env at every step could reach, and the same
-``_without_classification``); ``step_std_ms``; ``classification`` (:func:`classification_limits`:
+``_without_classification`` and ``_without_classification_and_labels``, the reward's mesh labels);
+``step_std_ms``; ``classification`` (:func:`classification_limits`:
 images a step, MFLOP each, this CPU's float32 rate and the floor it gives) with
 ``step_at_classification_floor_over_render`` and ``step_without_classification_over_render``;
 ``preload`` (objects, pools built, seconds), and what the run had to work with:
@@ -296,6 +297,7 @@ def run(args: argparse.Namespace) -> int:
     episodes_per_s = args.steps / single_wall
     episode_s = np.asarray(reset_s) + np.asarray(step_s)
     classification_s = 1e-3 * np.asarray(stages.get("classification", [0.0] * args.steps))
+    labels_s = 1e-3 * np.asarray(stages.get("ground_truth", [0.0] * args.steps))  # the reward's mesh labels
     limits = None if channels is None else classification_limits(float(np.mean(images)), channels)
     render = mean_stage["render"]
     figures = {
@@ -318,6 +320,9 @@ def run(args: argparse.Namespace) -> int:
         f"async{w}_same_step_over_1env": same_per_s / episodes_per_s,
         f"async{w}_lockstep_bound": lockstep_bound(episode_s, w),
         f"async{w}_lockstep_bound_without_classification": lockstep_bound(episode_s - classification_s, w),
+        f"async{w}_lockstep_bound_without_classification_and_labels": lockstep_bound(
+            episode_s - classification_s - labels_s, w
+        ),
         "step_without_classification_over_render": (mean_stage["total"] - mean_stage.get("classification", 0.0))
         / render,
         "classification": limits,
@@ -365,7 +370,8 @@ def _print_figures(figures: dict, w: int) -> None:
     )
     print(
         f"lockstep bound for x{w} (one env's episode times, no transfer costs): {figures[f'async{w}_lockstep_bound']:.2f}x;"
-        f" with classification free: {figures[f'async{w}_lockstep_bound_without_classification']:.2f}x"
+        f" with classification free: {figures[f'async{w}_lockstep_bound_without_classification']:.2f}x,"
+        f" with the mesh labels free too: {figures[f'async{w}_lockstep_bound_without_classification_and_labels']:.2f}x"
     )
     print("stage ms (mean over steps): " + ", ".join(f"{k} {v:.1f}" for k, v in figures["stage_ms"].items()))
     print(
