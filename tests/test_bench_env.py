@@ -30,6 +30,7 @@ def test_cli_writes_the_figures(tmp_path, capsys):
     assert data["step_over_render"] == data["stage_ms"]["total"] / data["stage_ms"]["render"]
     assert data["async1_over_1env"] == data["async1_episodes_per_s"] / data["episodes_per_s"]
     assert data["config"]["workers"] == 1 and data["config"]["image_size"] == [64, 48]
+    assert data["config"]["classifier_precision"] == "float32"
     assert data["async1_same_step_episodes_per_s"] > 0 and "same-step autoreset" in printed
     assert data["async1_same_step_over_1env"] == data["async1_same_step_episodes_per_s"] / data["episodes_per_s"]
     assert data["async1_lockstep_bound"] == pytest.approx(1.0)  # one sub-env never waits for another

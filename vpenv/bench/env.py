@@ -77,6 +77,9 @@ def add_env_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--num-views", type=int, default=32)
     parser.add_argument("--num-samples", type=int, default=200)
     parser.add_argument("--classifier", default=None, help="weights path, 'untrained', or the shipped default")
+    parser.add_argument(
+        "--precision", default="float32", help="classifier precision: float32 (default), bfloat16 or int8"
+    )
 
 
 def env_kwargs(args: argparse.Namespace) -> dict:
@@ -88,6 +91,7 @@ def env_kwargs(args: argparse.Namespace) -> dict:
         num_views=args.num_views,
         num_samples=args.num_samples,
         classifier=args.classifier,
+        classifier_precision=args.precision,
     )
 
 
@@ -298,7 +302,8 @@ def run(args: argparse.Namespace) -> int:
     episode_s = np.asarray(reset_s) + np.asarray(step_s)
     classification_s = 1e-3 * np.asarray(stages.get("classification", [0.0] * args.steps))
     labels_s = 1e-3 * np.asarray(stages.get("ground_truth", [0.0] * args.steps))  # the reward's mesh labels
-    limits = None if channels is None else classification_limits(float(np.mean(images)), channels)
+    float32 = channels is not None and args.precision == "float32"  # the floor is float32's
+    limits = classification_limits(float(np.mean(images)), channels) if float32 else None
     render = mean_stage["render"]
     figures = {
         "config": {**kwargs, "steps": args.steps, "workers": w, "torch_threads": 1},
