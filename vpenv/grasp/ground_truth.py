@@ -33,7 +33,7 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.spatial import cKDTree
 
 from vpenv.grasp.grasps import GraspSet
-from vpenv.grasp.hand import HandGeometry, lowest_hand_height
+from vpenv.grasp.hand import HandGeometry, hand_box_corners
 from vpenv.pointcloud import PointCloud
 from vpenv.validation import require_positive
 
@@ -42,6 +42,9 @@ from vpenv.validation import require_positive
 FRICTION_CONE_DEG = 20.0
 
 FloatArray = NDArray[np.float64]
+
+#: Grasp rotations this close to orthonormal (Frobenius norm of R^T R - I) may skip the sphere query.
+_ORTHO_TOL = 1e-4
 
 
 def grouped_extent(values: NDArray, count: NDArray[np.int64]) -> tuple[NDArray, NDArray, FloatArray]:
@@ -62,6 +65,25 @@ def grouped_extent(values: NDArray, count: NDArray[np.int64]) -> tuple[NDArray, 
     extent = np.full(m, np.nan)
     extent[has] = high[has].astype(np.float64) - low[has]
     return low, high, extent
+
+
+def _grouped_bounds(
+    mask: NDArray[np.bool_], group: NDArray[np.intp], values: NDArray, m: int
+) -> tuple[NDArray, NDArray]:
+    """Per group, the minimum and maximum ``(c, m)`` of each row of ``values`` ``(c, k)`` over the
+    entries in ``mask``; ``group`` ``(k,)`` is sorted. Empty groups get ``inf`` and ``-inf``, as
+    ``np.minimum.at`` / ``np.maximum.at`` into such arrays would (one ``reduceat`` each instead)."""
+    sel = np.flatnonzero(mask)
+    count = np.bincount(group[sel], minlength=m)
+    has = count > 0
+    low = np.full((len(values), m), np.inf, dtype=values.dtype)
+    high = np.full((len(values), m), -np.inf, dtype=values.dtype)
+    if len(sel):
+        starts = (np.cumsum(count) - count)[has]
+        picked = values[:, sel]
+        low[:, has] = np.minimum.reduceat(picked, starts, axis=1)
+        high[:, has] = np.maximum.reduceat(picked, starts, axis=1)
+    return low, high
 
 
 @dataclass(frozen=True)
@@ -175,6 +197,11 @@ class MeshGroundTruth:
         self._hand_centre_x = 0.5 * (h.hand_depth - p.palm_thickness)
         half = np.array([0.5 * (h.hand_depth + p.palm_thickness), 0.5 * h.outer_diameter, h.hand_height])
         self._hand_radius = float(np.linalg.norm(half))
+        self._corners = hand_box_corners(h, p.palm_thickness)  # for the table test
+        # For the pairs of a group of grasps without the sphere query (:meth:`_label_group`).
+        self._bounds = self._points.min(axis=0), self._points.max(axis=0)
+        self._points_t = np.ascontiguousarray(self._points.T)
+        self._box_in_sphere = self._box_tests_within_sphere()
         # Batch size: surface points within the hand's sphere of a flat patch, per grasp.
         per_grasp = len(self._points) / float(mesh.area) * math.pi * self._hand_radius**2
         self._group_size = min(4096, max(1, int(p.max_pairs / max(per_grasp, 1.0))))
@@ -186,6 +213,31 @@ class MeshGroundTruth:
             (-0.5 * p.palm_thickness, y, 0.0) for y in np.linspace(-0.5, 0.5, 5) * (h.outer_diameter - h.finger_width)
         ]
         self._probes = np.array(fingers + palm)
+
+    def _box_tests_within_sphere(self) -> bool:
+        """Whether every (grasp, point) pair that can pass a box test of :meth:`_label_group`
+        (closing region, palm or finger, in float32 hand coordinates) lies inside the hand's sphere,
+        for grasps whose rotation is orthonormal within ``_ORTHO_TOL``.
+
+        Then the sphere query can be skipped: testing every point gives the same pairs. It fails
+        only for a tiny ``contact_tolerance`` (the fingers' and palm's outer corners then touch the
+        sphere).
+        """
+        h, p = self.hand, self.params
+        ext_x, tol = 0.5 * (h.hand_depth + p.palm_thickness), p.contact_tolerance
+        # Farthest point from the hand's centre (cx, 0, 0) of the closing region, and of the palm and
+        # fingers (shrunk by the tolerance; the palm and the fingers reach equally far along x).
+        reach = max(
+            math.hypot(ext_x, 0.5 * h.inner_diameter, h.hand_height),
+            math.hypot(ext_x - tol, 0.5 * h.outer_diameter - tol, h.hand_height - tol),
+        )
+        # Float32 rounding of hand coordinates (about 1e-6 (2 |p| + 0.2) m), with a wide margin.
+        err = 1e-5 * (1.0 + float(np.max(np.linalg.norm(self._points, axis=1))))
+        # A rotation R with R^T R = I + G, |G| <= g, maps the hand coordinates h of a point p to
+        # |p - centre| <= sqrt(1 + g) (|h - (cx, 0, 0)| + g / (1 - g) |h|).
+        g = _ORTHO_TOL
+        bound = math.sqrt(1 + g) * (reach + err + g / (1 - g) * (abs(self._hand_centre_x) + reach + err))
+        return bound < self._hand_radius * (1 - 1e-9)
 
     # ------------------------------------------------------------------ pose and surface
     @property
@@ -268,8 +320,10 @@ class MeshGroundTruth:
         finite = np.all(np.isfinite(poses.reshape(n, -1)), axis=1)
         p = self.params
         # Table: the lowest corner of the hand's bounding box (which is part of the hand).
-        if p.table_collision:
-            details.table = finite & (lowest_hand_height(poses, self.hand, p.palm_thickness) < p.table_z)
+        if p.table_collision:  # lowest_hand_height's computation, with the corners cached
+            top = np.asarray(poses, dtype=np.float64).reshape(-1, 4, 4)[:, 2]
+            lowest = (np.einsum("nj,kj->nk", top[:, :3], self._corners) + top[:, 3, None]).min(axis=1, initial=np.inf)
+            details.table = finite & (lowest < p.table_z)
         # Grasps in the object frame.
         local = np.einsum("ij,njk->nik", self._pose_inv, np.where(finite[:, None, None], poses, np.eye(4)))
         rot, pos = local[:, :3, :3], local[:, :3, 3]
@@ -281,8 +335,12 @@ class MeshGroundTruth:
 
         todo = np.nonzero(finite & ~details.table & ~details.buried)[0]
         centres = pos + rot[:, :, 0] * self._hand_centre_x
+        # Rotations close enough to orthonormal for the box tests to stay inside the hand's sphere.
+        gram = np.einsum("nji,njk->nik", rot, rot) - np.eye(3)
+        ortho = np.sqrt(np.einsum("nij,nij->n", gram, gram)) <= _ORTHO_TOL
         for start in range(0, len(todo), self._group_size):
-            self._label_group(todo[start : start + self._group_size], rot, pos, centres, details)
+            group = todo[start : start + self._group_size]
+            self._label_group(group, rot, pos, centres, details, self._box_in_sphere and bool(ortho[group].all()))
         viable = (details.viable_left >= p.min_viable) & (details.viable_right >= p.min_viable)
         with np.errstate(invalid="ignore"):
             width_ok = details.width <= self.hand.max_aperture
@@ -290,34 +348,66 @@ class MeshGroundTruth:
         return details
 
     def _label_group(
-        self, idx: NDArray, rot: FloatArray, pos: FloatArray, centres: FloatArray, details: LabelDetails
+        self,
+        idx: NDArray,
+        rot: FloatArray,
+        pos: FloatArray,
+        centres: FloatArray,
+        details: LabelDetails,
+        box_in_sphere: bool = False,
     ) -> None:
-        """Exact box tests of a batch of grasps against the surface points near each."""
+        """Exact box tests of a batch of grasps against the surface points near each.
+
+        The pairs tested are those within the hand's sphere (a cKDTree query); with
+        ``box_in_sphere`` (:meth:`_box_tests_within_sphere`, and orthonormal rotations) every point
+        in the group's bounding box is tested instead, which gives the same pairs passing a box test.
+        """
         h, p = self.hand, self.params
         f32 = np.float32
-        m = len(idx)  # at most 4096: the radix sort below keys grasps as int16
-        pairs = cKDTree(centres[idx]).sparse_distance_matrix(self._tree, self._hand_radius, output_type="ndarray")
-        if len(pairs) == 0:
+        m = len(idx)
+        sphere = None  # (m, U) bool: pairs inside the hand's sphere, where only the query gives them
+        if box_in_sphere and m > 1:
+            lo, hi = centres[idx].min(axis=0) - self._hand_radius, centres[idx].max(axis=0) + self._hand_radius
+            if np.all(lo <= self._bounds[0]) and np.all(hi >= self._bounds[1]):
+                rows = slice(None)
+            else:
+                pts = self._points_t
+                rows = np.flatnonzero(np.all((pts >= lo[:, None]) & (pts <= hi[:, None]), axis=0))
+        else:
+            # One grasp needs the query's points exactly: its normal product below is a
+            # matrix-vector product, whose rounding depends on the number of rows.
+            pairs = cKDTree(centres[idx]).sparse_distance_matrix(self._tree, self._hand_radius, output_type="ndarray")
+            if len(pairs) == 0:
+                return
+            used = np.zeros(len(self._points), dtype=bool)
+            used[pairs["j"]] = True
+            rows = np.flatnonzero(used)
+            if m > 1:
+                sphere = np.zeros((m, len(rows)), dtype=bool)
+                sphere[pairs["i"], np.searchsorted(rows, pairs["j"])] = True
+        # Hand-frame coordinates of every (point, grasp): one matrix product (columns approach,
+        # binormal, axis of every grasp), minus each grasp's offset.
+        points = self._points32[rows]
+        u_count = len(points)
+        if u_count == 0:
             return
-        g, j = np.ascontiguousarray(pairs["i"], dtype=np.intp), np.ascontiguousarray(pairs["j"], dtype=np.intp)
-        # Hand-frame coordinates of each pair: one matrix product over the points involved
-        # (columns approach, binormal, axis of every grasp), then a gather per coordinate.
-        used = np.zeros(len(self._points), dtype=bool)
-        used[j] = True
-        rows = np.flatnonzero(used)
-        row_of = np.cumsum(used) - 1
         r32 = rot[idx].astype(f32)
-        proj = self._points32[rows] @ r32.transpose(1, 0, 2).reshape(3, 3 * m)  # (U, 3m)
-        offset = np.einsum("mi,mik->mk", pos[idx].astype(f32), r32).ravel()  # (3m,)
-        flat = row_of[j] * (3 * m) + 3 * g
-        proj = proj.ravel()
-        z = proj[flat + 2] - offset[3 * g + 2]
+        proj = points @ r32.transpose(1, 0, 2).reshape(3, 3 * m)  # (U, 3m)
+        offset = np.einsum("mi,mik->mk", pos[idx].astype(f32), r32)  # (m, 3)
+        off_x, off_y, off_z = np.ascontiguousarray(offset.T)
         # Both tests below (inside the palm or a finger; in the closing region) need |z| below
-        # the hand's height: the other pairs are dropped before their x and y are gathered.
-        near = np.flatnonzero(np.abs(z) < f32(h.hand_height))
-        g, flat, z = g[near], flat[near], z[near]
-        x = proj[flat] - offset[3 * g]
-        y = proj[flat + 1] - offset[3 * g + 1]
+        # the hand's height: the other pairs are dropped before their x and y are gathered. Taken
+        # grasp by grasp ((m, U) order), the pairs stay sorted by grasp.
+        z_abs = np.subtract(proj.T[2::3], off_z[:, None], order="C")  # (m, U)
+        near = np.abs(z_abs, out=z_abs) < f32(h.hand_height)
+        if sphere is not None:
+            near &= sphere
+        q = np.flatnonzero(near)  # g * U + u
+        g = q // u_count
+        k3 = 3 * ((q - g * u_count) * m + g)  # the pair's x in proj, (U, 3m)
+        x = proj.take(k3) - off_x.take(g)
+        y = proj.take(k3 + 1) - off_y.take(g)
+        z = proj.take(k3 + 2) - off_z.take(g)
         ay = np.abs(y)
         tol = f32(p.contact_tolerance)
         half_in, half_out = f32(0.5 * h.inner_diameter), f32(0.5 * h.outer_diameter)
@@ -325,9 +415,8 @@ class MeshGroundTruth:
         in_finger = (x > tol) & (x < f32(h.hand_depth) - tol) & (ay > half_in + tol) & (ay < half_out - tol)
         in_palm = (x > f32(-p.palm_thickness) + tol) & (x < -tol) & (ay < half_out - tol)
         details.collision[idx] = np.bincount(g[slab & (in_finger | in_palm)], minlength=m) > 0
-        closing = np.flatnonzero((np.abs(z) < f32(h.hand_height)) & (x > 0) & (x < f32(h.hand_depth)) & (ay < half_in))
-        closing = closing[np.argsort(g[closing].astype(np.int16), kind="stable")]  # radix sort
-        g, x, y, z, flat = g[closing], x[closing], y[closing], z[closing], flat[closing]
+        closing = np.flatnonzero((x > 0) & (x < f32(h.hand_depth)) & (ay < half_in))  # |z| < height holds
+        g, x, y, z, k3 = g[closing], x[closing], y[closing], z[closing], k3[closing]
         count = np.bincount(g, minlength=m)
         details.closing_points[idx] = count
         if len(g) == 0:
@@ -335,20 +424,16 @@ class MeshGroundTruth:
         y_min, y_max, details.width[idx] = grouped_extent(y, count)
         # Friction cone: the outward normal of a contact on the -y side must point to -y (towards
         # the left finger), within friction_deg; likewise +y on the right.
-        n_y = (self._normals32[rows] @ r32[:, :, 1].T).ravel()[flat // 3]  # normal . binormal
+        n_y = (self._normals32[rows] @ r32[:, :, 1].T).take(k3 // 3)  # normal . binormal, (U, m)
         cos_fc = f32(math.cos(math.radians(p.friction_deg)))
         band = f32(p.extremal_band)
-        left = (y < y_min[g] + band) & (-n_y > cos_fc)
-        right = (y > y_max[g] - band) & (n_y > cos_fc)
-        lo_x, hi_x, lo_z, hi_z = (np.full((2, m), v, dtype=f32) for v in (np.inf, -np.inf, np.inf, -np.inf))
-        for side, mask in enumerate((left, right)):
-            np.minimum.at(lo_x[side], g[mask], x[mask])
-            np.maximum.at(hi_x[side], g[mask], x[mask])
-            np.minimum.at(lo_z[side], g[mask], z[mask])
-            np.maximum.at(hi_z[side], g[mask], z[mask])
-        # Overlap of the two sides along the approach (x) and the hand axis (z).
-        x0, x1 = lo_x.max(axis=0), hi_x.min(axis=0)
-        z0, z1 = lo_z.max(axis=0), hi_z.min(axis=0)
-        within = (x >= x0[g]) & (x <= x1[g]) & (z >= z0[g]) & (z <= z1[g])
+        left = (y < y_min.take(g) + band) & (-n_y > cos_fc)
+        right = (y > y_max.take(g) - band) & (n_y > cos_fc)
+        # Overlap of the two sides' viable points along the approach (x) and the hand axis (z).
+        xz = np.stack([x, z])
+        lo_l, hi_l = _grouped_bounds(left, g, xz, m)
+        lo_r, hi_r = _grouped_bounds(right, g, xz, m)
+        (x0, z0), (x1, z1) = np.maximum(lo_l, lo_r), np.minimum(hi_l, hi_r)
+        within = (x >= x0.take(g)) & (x <= x1.take(g)) & (z >= z0.take(g)) & (z <= z1.take(g))
         details.viable_left[idx] = np.bincount(g[left & within], minlength=m)
         details.viable_right[idx] = np.bincount(g[right & within], minlength=m)

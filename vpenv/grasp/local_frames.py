@@ -47,12 +47,16 @@ def _radius_adjacency(
     """``(len(query), len(points))`` 0/1 sparse matrix of pairs closer than ``radius``."""
     tree = cKDTree(points) if tree is None else tree
     pairs = cKDTree(query).sparse_distance_matrix(tree, radius, output_type="ndarray")
-    data = np.ones(len(pairs), dtype=np.float64)
-    adj = sparse.csr_matrix((data, (pairs["i"], pairs["j"])), shape=(len(query), len(points)))
+    rows, cols = pairs["i"], pairs["j"]
     # Sorted columns: each row's sums then run in point order, so a query's result does not
     # depend on which other queries were asked with it (the near-target search relies on it).
-    adj.sort_indices()
-    return adj
+    # The pairs are unique, so one sort by (row, column) gives the canonical CSR layout
+    # directly (cheaper than building it from COO and sorting the indices).
+    order = np.argsort(rows * len(points) + cols)
+    indptr = np.zeros(len(query) + 1, dtype=np.intp)
+    np.cumsum(np.bincount(rows, minlength=len(query)), out=indptr[1:])
+    data = np.ones(len(pairs), dtype=np.float64)
+    return sparse.csr_matrix((data, cols[order], indptr), shape=(len(query), len(points)))
 
 
 def finite_rows(values: NDArray) -> NDArray[np.bool_]:
@@ -70,13 +74,21 @@ def _voxel_index(flat: NDArray[np.int64], n_cells: int) -> tuple[NDArray[np.intp
     Equal to ``np.unique(flat, return_inverse=True, return_counts=True)[1:]``; a bounded grid
     (at most a few cells per point) is ranked with a histogram instead of a sort.
     """
-    if n_cells > 4 * len(flat) + 1024:
-        _, inverse, counts = np.unique(flat, return_inverse=True, return_counts=True)
-        return inverse, counts
-    hist = np.bincount(flat, minlength=n_cells)
-    occupied = hist > 0
-    rank = np.cumsum(occupied) - 1
-    return rank[flat], hist[occupied]
+    if n_cells <= 4 * len(flat) + 1024:
+        hist = np.bincount(flat, minlength=n_cells)
+        occupied = hist > 0
+        rank = np.cumsum(occupied) - 1
+        return rank[flat], hist[occupied]
+    # np.unique's sort, without its overheads (and on 32-bit keys when they fit: faster).
+    key = flat.astype(np.int32) if n_cells < 2**31 else flat
+    perm = np.argsort(key)
+    ordered = key[perm]
+    first = np.empty(len(key), dtype=bool)  # first point of its voxel in sorted order
+    first[:1] = True
+    np.not_equal(ordered[1:], ordered[:-1], out=first[1:])
+    inverse = np.empty(len(key), dtype=np.intp)
+    inverse[perm] = np.cumsum(first) - 1
+    return inverse, np.diff(np.flatnonzero(first), append=len(key))
 
 
 def _neighbourhood_moments(
@@ -136,6 +148,8 @@ def voxelize(points: ArrayLike, normals: ArrayLike | None, voxel_size: float) ->
     square = avg * avg
     norm = np.sqrt(square[:, 0] + square[:, 1] + square[:, 2])  # np.linalg.norm(avg, axis=1), same sum order
     keep = norm > 1e-6 * counts
+    if keep.all():  # the usual case: no voxel dropped, no copies
+        return out, avg / norm[:, None]
     return out[keep], avg[keep] / norm[keep, None]
 
 
@@ -194,9 +208,14 @@ def compute_local_frames(
         axis = np.tile([1.0, 0.0, 0.0], (n_s, 1))
         return LocalFrames(samples, normal, np.cross(axis, normal), axis)
     adj = _radius_adjacency(samples, points, radius, tree)
-    outer = (normals[:, :, None] * normals[:, None, :]).reshape(-1, 9)
-    m = (adj @ outer).reshape(n_s, 3, 3)
-    mean_normal = adj @ normals
+    # One product for M = sum(n n^T) and the mean normal's sum: each output column is summed
+    # on its own, in each row's column order, so the columns are as from two products.
+    table = np.empty((len(points), 12))
+    table[:, :9] = (normals[:, :, None] * normals[:, None, :]).reshape(-1, 9)
+    table[:, 9:] = normals
+    sums = adj @ table
+    m = np.ascontiguousarray(sums[:, :9]).reshape(n_s, 3, 3)
+    mean_normal = np.ascontiguousarray(sums[:, 9:])
     vals, vecs = np.linalg.eigh(m)
     normal = vecs[:, :, 2]
     curvature_axis = vecs[:, :, 0]
@@ -206,5 +225,16 @@ def compute_local_frames(
     if np.any(isolated):
         normal[isolated] = (0.0, 0.0, 1.0)
         curvature_axis[isolated] = (1.0, 0.0, 0.0)
-    binormal = np.cross(curvature_axis, normal)
-    return LocalFrames(samples, normal, binormal, curvature_axis)
+    return LocalFrames(samples, normal, _cross(curvature_axis, normal), curvature_axis)
+
+
+def _cross(a: FloatArray, b: FloatArray) -> FloatArray:
+    """Row-wise ``np.cross(a, b)`` of ``(N, 3)`` arrays, with the same products and differences
+    (``np.cross`` is slow on small arrays)."""
+    a0, a1, a2 = a[:, 0], a[:, 1], a[:, 2]
+    b0, b1, b2 = b[:, 0], b[:, 1], b[:, 2]
+    out = np.empty((len(a), 3))
+    out[:, 0] = a1 * b2 - a2 * b1
+    out[:, 1] = a2 * b0 - a0 * b2
+    out[:, 2] = a0 * b1 - a1 * b0
+    return out

@@ -259,8 +259,9 @@ class CandidateSampler:
             with np.errstate(invalid="ignore"):
                 offset = pts - centre
                 keep &= np.einsum("ij,ij->i", offset, offset) <= radius * radius
-        pts = pts[keep]
-        normals = None if normals is None else normals[keep]
+        if not (self.params.voxel_size > 0 and keep.all()):  # voxelize copies anyway
+            pts = pts[keep]
+            normals = None if normals is None else normals[keep]
         if len(pts) == 0:
             return np.zeros((0, 3)), np.zeros((0, 3))
         if self.params.voxel_size > 0:
@@ -490,9 +491,18 @@ class CandidateSampler:
         near = x_all * x_all + y_all * y_all + z_all * z_all < f32(self._radius**2)
         if self.params.hand_axis == "curvature":
             near &= np.abs(z_all) < f32(self.hand.hand_height)
-        seg = np.nonzero(near)[0]
-        xyz1 = np.ones((4, len(seg)), dtype=f32)
-        xyz1[0], xyz1[1], xyz1[2] = x_all[near], y_all[near], z_all[near]
+        # Flat gathers (several times faster than 2-D boolean indexing): pair (s, k) is element
+        # s * n_p + k of ``near`` and its x, y, z are elements s * 3 n_p + (0, 1, 2) n_p + k.
+        n_p = coords.shape[2]
+        flat = np.flatnonzero(near)
+        seg = flat // n_p
+        at = flat + seg * (2 * n_p)
+        coords_flat = coords.reshape(-1)
+        xyz1 = np.empty((4, len(seg)), dtype=f32)
+        for row in range(3):
+            np.take(coords_flat, at, out=xyz1[row])
+            at += n_p
+        xyz1[3] = 1.0
         return seg, xyz1
 
     def _evaluate(
@@ -529,17 +539,20 @@ class CandidateSampler:
         # One matrix product gives u and t for every orientation (rows of u, then of t). The
         # (orientation, sample) pairs are laid out flat, each (o, s) segment contiguous.
         ut = self._ut_rows @ xyz1
+        os_grid = (np.arange(n_o, dtype=np.int32) * n_s)[:, None] + seg.astype(np.int32)[None, :]  # (O, P)
         if about_curvature and allowed is None:
             u, t = ut[:n_o].ravel(), ut[n_o:].ravel()
-            os_index = ((np.arange(n_o, dtype=np.int32) * n_s)[:, None] + seg.astype(np.int32)[None, :]).ravel()
+            os_index = os_grid.ravel()
             counts = np.tile(np.bincount(seg, minlength=n_s), n_o)
         else:  # rotating about the approach moves points in and out of the hand's height
             take = allowed[:, seg] if about_curvature else np.abs(self._z_rows @ xyz1) < f32(h.hand_height)
             if not about_curvature and allowed is not None:
                 take &= allowed[:, seg]
-            o_i, p_i = np.nonzero(take)
-            u, t = ut[o_i, p_i], ut[n_o + o_i, p_i]
-            os_index = (o_i * n_s + seg[p_i]).astype(np.int32)
+            # (o, p) in row-major order, as np.nonzero(take); flat gathers from the (2 O, P) ut.
+            flat = np.flatnonzero(take)
+            ut_flat = ut.reshape(-1)
+            u, t = ut_flat[flat], ut_flat[flat + n_o * n_pairs]
+            os_index = os_grid.reshape(-1)[flat]
             counts = np.bincount(os_index, minlength=n_os)
         has_pairs = counts > 0
         starts = (np.cumsum(counts) - counts)[has_pairs]
