@@ -154,8 +154,9 @@ def lockstep_bound(episode_s: ArrayLike, workers: int) -> float:
     measured reset + step times) holds: ``workers * mean(x) / E[max of workers draws of x]``.
 
     Each lockstep call waits for the slowest of its sub-envs; the expectation is exact over the
-    empirical distribution (no resampling) and ignores the pipes and the main process, so a real
-    vector env stays below it.
+    empirical distribution (no resampling). It gives every worker a core of its own and ignores
+    the pipes and the main process, so a real vector env stays below it (and below the number of
+    cores).
     """
     x = np.sort(np.asarray(episode_s, dtype=np.float64).reshape(-1))
     if len(x) == 0 or workers < 1 or not np.all(np.isfinite(x)) or x[0] < 0:
@@ -374,7 +375,7 @@ def _print_figures(figures: dict, w: int) -> None:
         f"{figures[f'async{w}_same_step_over_1env']:.2f}x one env"
     )
     print(
-        f"lockstep bound for x{w} (one env's episode times, no transfer costs): {figures[f'async{w}_lockstep_bound']:.2f}x;"
+        f"lockstep bound for x{w} (one env's episode times, a core per worker, no transfer costs): {figures[f'async{w}_lockstep_bound']:.2f}x;"
         f" with classification free: {figures[f'async{w}_lockstep_bound_without_classification']:.2f}x,"
         f" with the mesh labels free too: {figures[f'async{w}_lockstep_bound_without_classification_and_labels']:.2f}x"
     )
