@@ -36,6 +36,8 @@ def test_cli_writes_the_figures(tmp_path, capsys):
     assert data["async1_lockstep_bound"] == pytest.approx(1.0)  # one sub-env never waits for another
     assert data["async1_lockstep_bound_without_classification_and_labels"] == pytest.approx(1.0)
     assert data["step_std_ms"] >= 0 and "lockstep bound" in printed
+    counts = data["images_per_step"]
+    assert counts["max"] >= counts["mean"] >= 0 and 0 <= counts["share_of_steps_with_none"] <= 1
     limits = data["classification"]  # the untrained classifier is a 3-channel LeNet
     assert limits["mflop_per_image"] == sum(bench_env_flops(3).values()) / 1e6
     floor = limits["images_per_step"] * limits["mflop_per_image"] / limits["float32_matmul_gflops"]

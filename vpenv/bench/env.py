@@ -21,8 +21,9 @@ same-step autoreset run (``async{W}_same_step_episodes_per_s`` and ``_over_1env`
 ``async{W}_lockstep_bound`` (:func:`lockstep_bound` of one env's episode times: what any vector env
 that waits for its slowest sub-env at every step could reach, and the same
 ``_without_classification`` and ``_without_classification_and_labels``, the reward's mesh labels);
-``step_std_ms``; ``classification`` (:func:`classification_limits`:
-images a step, MFLOP each, this CPU's float32 rate and the floor it gives) with
+``step_std_ms``; ``images_per_step`` (candidates classified: mean, max, share of steps with
+none); ``classification`` (:func:`classification_limits`: images a step, MFLOP each, this CPU's
+float32 rate and the floor it gives) with
 ``step_at_classification_floor_over_render`` and ``step_without_classification_over_render``;
 ``preload`` (objects, pools built, seconds), and what the run had to work with:
 ``single_env_cpu_share`` and ``async_worker_cpu_share`` (CPU seconds the env, the workers got per
@@ -311,6 +312,11 @@ def run(args: argparse.Namespace) -> int:
         "reset_ms": 1e3 * float(np.mean(reset_s)),
         "step_ms": 1e3 * float(np.mean(step_s)),
         "step_std_ms": 1e3 * float(np.std(step_s)),
+        "images_per_step": {
+            "mean": float(np.mean(images)),
+            "max": int(np.max(images)),
+            "share_of_steps_with_none": float(np.mean(np.asarray(images) == 0)),
+        },
         "render_ms": render,
         "noise_ms": noise,
         "noise_scene_render_ms": noise_render,
@@ -378,6 +384,11 @@ def _print_figures(figures: dict, w: int) -> None:
         f"lockstep bound for x{w} (one env's episode times, a core per worker, no transfer costs): {figures[f'async{w}_lockstep_bound']:.2f}x;"
         f" with classification free: {figures[f'async{w}_lockstep_bound_without_classification']:.2f}x,"
         f" with the mesh labels free too: {figures[f'async{w}_lockstep_bound_without_classification_and_labels']:.2f}x"
+    )
+    counts = figures["images_per_step"]
+    print(
+        f"candidates classified a step: mean {counts['mean']:.1f}, max {counts['max']}, "
+        f"none in {100 * counts['share_of_steps_with_none']:.0f} % of steps"
     )
     print("stage ms (mean over steps): " + ", ".join(f"{k} {v:.1f}" for k, v in figures["stage_ms"].items()))
     print(
