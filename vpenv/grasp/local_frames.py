@@ -110,8 +110,7 @@ def _neighbourhood_moments(
     local = points - centre
     rows, cols = _UPPER
     moments = np.column_stack([np.ones(n), local, local[:, rows] * local[:, cols]])  # (N, 10)
-    half = sparse.coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(n, n))
-    sums = moments + half @ moments + half.T @ moments
+    sums = _pair_sums(moments, pairs)
     count = sums[:, 0]
     mean = sums[:, 1:4] / count[:, None]
     second = sums[:, 4:] / count[:, None] - mean[:, rows] * mean[:, cols]
@@ -119,6 +118,22 @@ def _neighbourhood_moments(
     cov[:, rows, cols] = second
     cov[:, cols, rows] = second
     return count, mean + centre, cov
+
+
+def _pair_sums(values: FloatArray, pairs: NDArray) -> FloatArray:
+    """``values[i]`` plus the sum of ``values[j]`` over the unordered ``pairs`` ``(i, j)`` holding
+    ``i`` (``values + H @ values + H^T @ values`` with ``H`` the pairs' 0/1 COO matrix).
+
+    The pairs' two ends are made contiguous 32-bit index rows, shared by both COO matrices: scipy
+    takes them as they are (strided int64 columns are scanned and cast on every COO build). Each
+    product is still one pass over the pairs in their order, so the sums keep their bits.
+    """
+    n = len(values)
+    ends = np.ascontiguousarray(pairs.T, dtype=np.int32 if n <= np.iinfo(np.int32).max else np.intp)
+    ones = np.ones(len(pairs))
+    half = sparse.coo_matrix((ones, (ends[0], ends[1])), shape=(n, n))  # row: first end
+    half_t = sparse.coo_matrix((ones, (ends[1], ends[0])), shape=(n, n))  # row: second end
+    return values + half @ values + half_t @ values
 
 
 def voxelize(points: ArrayLike, normals: ArrayLike | None, voxel_size: float) -> tuple[FloatArray, FloatArray | None]:
