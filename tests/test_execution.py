@@ -102,6 +102,29 @@ def test_local_pool_replaces_a_worker_that_dies_and_gives_the_same_results(tmp_p
     assert [r for r, _ in out] == [10 + x for x in items]
 
 
+def test_local_pool_that_breaks_while_a_task_is_submitted_starts_again(monkeypatch):
+    """A worker can die between two results: the pool then refuses the next task at ``submit``
+    (not at a result). The engine starts a new pool there too, and the results are unchanged."""
+    from concurrent.futures import ProcessPoolExecutor
+    from concurrent.futures.process import BrokenProcessPool
+
+    calls = {"n": 0}
+    original = ProcessPoolExecutor.submit
+
+    def submit(self, *args, **kwargs):
+        calls["n"] += 1
+        if calls["n"] == 3:  # the third task finds the pool broken
+            raise BrokenProcessPool("a child process terminated abruptly")
+        return original(self, *args, **kwargs)
+
+    monkeypatch.setattr(ProcessPoolExecutor, "submit", submit)
+    items = list(range(6))
+    engine = LocalEngine(2)
+    out = engine.map(add_offset, items, init=init_offset, initargs=(10,))
+    assert engine.restarts == 1 and calls["n"] > len(items)  # the live tasks were submitted again
+    assert [r for r, _ in out] == [10 + x for x in items]
+
+
 def test_local_pool_gives_up_on_an_item_that_always_kills_its_worker():
     engine = LocalEngine(2, max_retries=1)
     with pytest.raises(RuntimeError, match="died 2 times; gave up after 1 retries"):

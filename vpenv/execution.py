@@ -309,8 +309,14 @@ class LocalEngine(Engine):
         live: set[_PoolTask] = set()
 
         def start(task: _PoolTask) -> None:
-            task.future = state["pool"].submit(_pool_task, fn, items[task.index], self.crash_once)
-            task.generation = state["generation"]
+            while True:
+                try:
+                    task.future = state["pool"].submit(_pool_task, fn, items[task.index], self.crash_once)
+                except BrokenProcessPool as exc:  # a worker died since the last result: the pool takes no more
+                    restart(exc)  # moves every live task; this one (maybe not live yet) goes next
+                    continue
+                task.generation = state["generation"]
+                return
 
         def submit(i: int) -> _PoolTask:
             task = _PoolTask(i)
