@@ -205,3 +205,39 @@ def test_quantized_max_pool_equals_max_pool2d_and_keeps_the_quantisation():
                 assert fast.q_scale() == reference.q_scale() and fast.q_zero_point() == reference.q_zero_point()
                 assert torch.equal(fast.int_repr(), reference.int_repr())
                 assert fast.is_contiguous(memory_format=layout)
+
+
+def test_int8_weights_leave_no_16_bit_pair_sum_able_to_clip():
+    """On x86 CPUs without VNNI (AVX2) torch's int8 kernels add pairs of uint8 x int8 products in
+    a saturating 16-bit sum. The copy's weights stay within 7 bits so that no pair can clip
+    whatever the activations (up to 255); with 8-bit weights this CPU-dependent clipping moved
+    int8 scores by up to a fifth of their spread on an AMD EPYC (AVX2)."""
+    from vpenv.grasp.inference import WEIGHT_LEVELS
+
+    assert 2 * 255 * WEIGHT_LEVELS <= 2**15 - 1
+    clf = _trained_like_classifier(channels=3)
+    clf.calibrate(_images(channels=3))
+    q = build_inference_net(clf.net, clf.mean, clf.std, "int8", torch.device("cpu"), clf.activation_ranges)
+    for layer in (q.conv1, q.conv2, q.fc1):
+        raw = layer.weight().int_repr()
+        assert int(raw.abs().max()) == WEIGHT_LEVELS  # every channel's largest weight uses the range
+
+
+def test_int8_conv_on_the_largest_pair_sums_is_exact():
+    """A quantized convolution whose every pair of products is the largest possible (pixels 255,
+    weights +WEIGHT_LEVELS) equals the exact integer sum: nothing clips on this CPU."""
+    import warnings
+
+    from torch.ao.nn import quantized as nnq
+
+    from vpenv.grasp.inference import _per_channel_qint8
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        conv = nnq.Conv2d(3, 4, 5)
+        conv.set_weight_bias(_per_channel_qint8(torch.ones(4, 3, 5, 5)), torch.zeros(4))
+        exact = 75 * 255.0  # 75 taps of 255 x 1.0
+        conv.scale, conv.zero_point = exact / 200.0, 0  # the exact sum lands on 200
+        x = torch._make_per_tensor_quantized_tensor(torch.full((1, 3, 8, 8), 255, dtype=torch.uint8), 1.0, 0)
+        out = conv(x.contiguous(memory_format=torch.channels_last)).int_repr()
+    assert torch.all(out == 200)

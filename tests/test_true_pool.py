@@ -199,9 +199,24 @@ def test_pooled_targets_follow_the_per_reset_distribution():
         assert tests[key]["p"] > 0.01, (key, tests[key])
 
 
+def _numpy_has_avx512() -> bool:
+    """Whether numpy dispatches AVX-512 (SKX) kernels here, as on the machine that built the shipped replay."""
+    try:
+        from numpy._core._multiarray_umath import __cpu_features__
+    except ImportError:  # numpy < 2
+        from numpy.core._multiarray_umath import __cpu_features__
+    return bool(__cpu_features__.get("AVX512_SKX"))
+
+
+@pytest.mark.skipif(
+    not _numpy_has_avx512(),
+    reason="the shipped replay was built on an AVX-512 x86 CPU; on an AVX2 one (AMD EPYC) the same seed gives "
+    "other episodes, as float rounding differs from the first reset on (docs/reproducibility.md)",
+)
 def test_per_reset_search_reproduces_the_shipped_replay(tmp_path):
     """``target_search="per_reset"`` is the stream the shipped replay was built with: its
-    first two episodes come out bit for bit (observations and every view's outcome)."""
+    first two episodes come out bit for bit (observations and every view's outcome) on a CPU
+    of the kind that built it."""
     from pathlib import Path
 
     import vpenv

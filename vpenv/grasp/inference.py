@@ -10,7 +10,8 @@ batch is ever made. The copies are frozen; the training network is left untouche
 * ``bfloat16``: weights and activations in bfloat16 (AVX512-BF16 CPUs and GPUs run it about 2x
   faster than float32; scores differ by ~1e-1 on large scores).
 * ``int8``: the convolutions and the first fully connected layer in int8 (torch's quantized CPU
-  kernels, per-output-channel weight scales, one scale per activation). The input needs no
+  kernels, per-output-channel 7-bit weight scales (:data:`WEIGHT_LEVELS`: no 16-bit sum clips
+  on CPUs without VNNI), one scale per activation). The input needs no
   calibration (pixel values are integers, scale 1); the activation scales come from the
   ``activation_ranges`` measured on training images (:func:`measure_activation_ranges`) and
   stored in the weights file. The last layer (500 -> 2) runs in float32 so scores are not
@@ -107,10 +108,19 @@ def _output_quantisation(lo: float, hi: float) -> tuple[float, int]:
     return scale, int(min(255, max(0, round(-lo / scale))))
 
 
+#: The largest weight magnitude of the int8 copy: 7 bits, not 8. On x86 CPUs without VNNI
+#: (AVX2, e.g. AMD Zen 3; AVX-512 without VNNI) torch's int8 kernels add each pair of
+#: ``uint8 x int8`` products into a saturating 16-bit sum; activations reach 255, so with weights
+#: up to 127 a pair (up to 64,770) clips and the scores drift far from float32. With weights up
+#: to 63 a pair stays within 32,130 < 32,767: no sum ever clips, on any CPU.
+WEIGHT_LEVELS = 63
+
+
 def _per_channel_qint8(weight: torch.Tensor) -> torch.Tensor:
-    """Symmetric int8 weights with one scale per output channel (exact for vpenv's int8 files)."""
+    """Symmetric int8 weights in ``[-WEIGHT_LEVELS, WEIGHT_LEVELS]`` with one scale per output
+    channel (:data:`WEIGHT_LEVELS` says why 7 bits)."""
     flat = weight.detach().reshape(len(weight), -1)
-    scales = (flat.abs().amax(dim=1) / 127.0).clamp_min(1e-12).double()
+    scales = (flat.abs().amax(dim=1) / WEIGHT_LEVELS).clamp_min(1e-12).double()
     zeros = torch.zeros(len(weight), dtype=torch.long)
     return torch.quantize_per_channel(weight.detach().float(), scales, zeros, 0, torch.qint8)
 
