@@ -199,17 +199,25 @@ def test_pooled_targets_follow_the_per_reset_distribution():
         assert tests[key]["p"] > 0.01, (key, tests[key])
 
 
-def _numpy_has_avx512() -> bool:
-    """Whether numpy dispatches AVX-512 (SKX) kernels here, as on the machine that built the shipped replay."""
-    try:
-        from numpy._core._multiarray_umath import __cpu_features__
-    except ImportError:  # numpy < 2
-        from numpy.core._multiarray_umath import __cpu_features__
-    return bool(__cpu_features__.get("AVX512_SKX"))
+def _rounds_like_the_shipped_replay_machine() -> bool:
+    """Whether this machine rounds like the one that built the shipped replay: the same numerics
+    (:func:`vpenv.machine.numerics_key`) where its card records its machine, else (cards made
+    before cards recorded it) numpy dispatching AVX-512 kernels as that machine did."""
+    import json
+    from pathlib import Path
+
+    import vpenv
+    from vpenv.machine import machine_facts, numerics_key
+
+    shipped = np.load(Path(vpenv.__file__).parent / "assets" / "replay_boxes_cylinders.npz", allow_pickle=False)
+    built_on = json.loads(str(shipped["card_json"])).get("machine")
+    if built_on is not None:
+        return numerics_key(built_on) == numerics_key(machine_facts())
+    return machine_facts()["avx512"]
 
 
 @pytest.mark.skipif(
-    not _numpy_has_avx512(),
+    not _rounds_like_the_shipped_replay_machine(),
     reason="the shipped replay was built on an AVX-512 x86 CPU; on an AVX2 one (AMD EPYC) the same seed gives "
     "other episodes, as float rounding differs from the first reset on (docs/reproducibility.md)",
 )

@@ -32,7 +32,6 @@ from __future__ import annotations
 import argparse
 import math
 import os
-import platform
 import time
 from collections import defaultdict
 from collections.abc import Callable
@@ -42,6 +41,8 @@ from typing import Any
 import numpy as np
 
 from vpenv.bench._output import write_figures
+from vpenv.machine import machine_facts
+from vpenv.machine import summary as machine_summary
 
 NAME = "clutter"
 HELP = "the cost of one 1-2-3 clutter attempt, piece by piece (ms and 320x240 renders), and a table's projected time"
@@ -362,11 +363,11 @@ def run(args: argparse.Namespace) -> int:
         print(f"  {strategy:<6} {p['attempt_s'][strategy]:6.2f} s/attempt -> {seconds / 60:7.1f} min")
     print(
         f"  four strategies: {p['four_strategies_s'] / 60:.1f} min on 1 core, {p['four_strategies_on_cores_s'] / 60:.1f}"
-        f" min on {p['cores']} cores; {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs"
+        f" min on {p['cores']} cores; {machine_summary()}"
     )
     if args.json is not None:
         write_figures(
             args.json,
-            {"figures": f, "config": config.to_dict(), "cpus": os.cpu_count(), "machine": platform.machine()},
+            {"figures": f, "config": config.to_dict(), "cpus": os.cpu_count(), "machine": machine_facts()},
         )
     return 0

@@ -53,6 +53,8 @@ import numpy as np
 from vpenv.bench._output import write_figures
 from vpenv.commands._args import add_channels_argument, image_size
 from vpenv.grasp.precisions import PRECISION_NAMES
+from vpenv.machine import machine_facts
+from vpenv.machine import summary as machine_summary
 from vpenv.timing import ms_since
 
 NAME = "detect"
@@ -616,6 +618,8 @@ def run(args: argparse.Namespace) -> int:
             f"ROI cloud {e['roi_cloud_ms']:.1f} ms; same candidates with and without the prefilter: {e['same_candidates']}"
         )
         _print_rows(e, ("prefilter", "full_search"), _VARIANT_LINES)
+    results["machine"] = machine_facts()
+    print(f"machine: {machine_summary(results['machine'])}")
     if args.json:
         write_figures(args.json, results)
     return 0

@@ -42,6 +42,8 @@ from numpy.typing import ArrayLike
 
 from vpenv.bench._output import write_figures
 from vpenv.commands._args import image_size
+from vpenv.machine import machine_facts
+from vpenv.machine import summary as machine_summary
 
 NAME = "env"
 HELP = "ViewpointGrasp-v0 steps per second (1 env, async make_vec x2) and the step/render time ratio"
@@ -343,6 +345,7 @@ def run(args: argparse.Namespace) -> int:
         else (mean_stage["total"] - mean_stage.get("classification", 0.0) + limits["classification_floor_ms"]) / render,
         "single_env_cpu_share": single_cpu / single_wall,
         "async_worker_cpu_share": worker_share,
+        "machine": machine_facts(),
         "load_average_before": load_before,
         "load_average_after": load_after,
         "stage_ms": mean_stage,
@@ -418,3 +421,4 @@ def _print_figures(figures: dict, w: int) -> None:
     load_before, load_after = figures["load_average_before"], figures["load_average_after"]
     if load_before is not None and load_after is not None:
         print(f"load average (1 min) before / after: {load_before[0]:.2f} / {load_after[0]:.2f}")
+    print(f"machine: {machine_summary(figures['machine'])}")

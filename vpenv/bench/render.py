@@ -14,11 +14,13 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import time
 from pathlib import Path
 
 import numpy as np
+
+from vpenv.machine import machine_facts
+from vpenv.machine import summary as machine_summary
 
 NAME = "render"
 HELP = "ms per depth render and per point-cloud conversion (with normals) at 160x120, 320x240, 640x480"
@@ -158,14 +160,11 @@ def run(args: argparse.Namespace) -> int:
         cells = (f"{r['noise_ms'][n]:7.2f} ms {r['noise_over_render'][n]:5.2f}x" for n in names)
         print(f"{r['resolution']:<11} " + " ".join(f"{cell:>16}" for cell in cells))
     print(
-        f"median of {args.repeats} repeats; TinyRenderer; {platform.processor() or platform.machine()}, "
-        f"{os.cpu_count()} CPUs; cloud = back-projection + normals of every valid pixel; noise apply = "
+        f"median of {args.repeats} repeats; TinyRenderer; {machine_summary()}; cloud = back-projection + normals of every valid pixel; noise apply = "
         "the model on the clean render (ms, and x the noise-free render)"
     )
     if args.json is not None:
         args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(
-            json.dumps({"rows": rows, "cpus": os.cpu_count(), "machine": platform.machine()}, indent=2)
-        )
+        args.json.write_text(json.dumps({"rows": rows, "cpus": os.cpu_count(), "machine": machine_facts()}, indent=2))
         print(f"wrote {args.json}")
     return 0

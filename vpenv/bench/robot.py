@@ -26,7 +26,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import platform
 import time
 from collections import Counter
 from pathlib import Path
@@ -34,6 +33,8 @@ from pathlib import Path
 import numpy as np
 
 from vpenv.bench._output import write_figures
+from vpenv.machine import machine_facts
+from vpenv.machine import summary as machine_summary
 
 NAME = "robot"
 HELP = "IK, view reachability, grasp execution and physics costs of the Panda arm, beside a 320x240 render"
@@ -205,8 +206,7 @@ def run(args: argparse.Namespace) -> int:
     print(f"views reachable with 4 rolls: {f['views_4_rolls_reachable']}/{f['views']} {f['views_4_rolls_reasons']}")
     print(
         f"grasp: {f['grasp_object']} success {f['grasp_success']:.2f}; physics {f['physics_steps_per_s']:.0f} "
-        f"steps/s; median of {f['repeats']} repeats; {platform.processor() or platform.machine()}, "
-        f"{os.cpu_count()} CPUs"
+        f"steps/s; median of {f['repeats']} repeats; {machine_summary()}"
     )
     print(
         f"pile: {f['pile_simulated_s']:.2f} s simulated from the first release until at rest (max "
@@ -215,5 +215,5 @@ def run(args: argparse.Namespace) -> int:
         f"{f['pile_objects_placed_mean']:.1f} of {f['pile_objects']} objects kept per round"
     )
     if args.json is not None:
-        write_figures(args.json, {"figures": f, "cpus": os.cpu_count(), "machine": platform.machine()})
+        write_figures(args.json, {"figures": f, "cpus": os.cpu_count(), "machine": machine_facts()})
     return 0

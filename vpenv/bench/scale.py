@@ -27,10 +27,12 @@ import argparse
 import json
 import math
 import os
-import platform
 import tempfile
 import time
 from pathlib import Path
+
+from vpenv.machine import machine_facts
+from vpenv.machine import summary as machine_summary
 
 NAME = "scale"
 HELP = (
@@ -193,10 +195,7 @@ def run(args: argparse.Namespace) -> int:
     print(f"identical records on every engine: {'yes' if figures['identical_records'] else 'NO'}")
     if figures["note"]:
         print(figures["note"])
-    print(
-        f"{platform.processor() or platform.machine()}, {os.cpu_count()} CPUs; wall time includes starting "
-        "the workers, not the Ray instance (start-up s)"
-    )
+    print(f"{machine_summary()}; wall time includes starting the workers, not the Ray instance (start-up s)")
     projection = project(figures, args.project_nodes, args.project_cpus)
     print(
         f"projection, paper scale ({projection['objects']} objects x {projection['views']} views x "
@@ -210,7 +209,7 @@ def run(args: argparse.Namespace) -> int:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(
             json.dumps(
-                {**figures, "projection": projection, "cpus": os.cpu_count(), "machine": platform.machine()}, indent=2
+                {**figures, "projection": projection, "cpus": os.cpu_count(), "machine": machine_facts()}, indent=2
             )
         )
         print(f"wrote {args.json}")

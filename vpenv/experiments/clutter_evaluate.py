@@ -21,6 +21,7 @@ from typing import Any
 from vpenv import __version__
 from vpenv.execution import Engine, as_engine
 from vpenv.experiments.episode_workers import close_worker, init_worker, run_in_worker
+from vpenv.machine import machine_facts
 from vpenv.timing import ms_since
 
 CLUTTER_ENV_ID = "ViewpointGraspClutter-v0"
@@ -156,6 +157,7 @@ def evaluate_clutter_policies(
             "engine": engine.name,
             "workers": int(engine.workers),
             "vpenv_version": __version__,
+            "machine": machine_facts(),
             "protocol": "episode i is env.reset(seed=seed+i) for every policy, run until it ends; "
             "success = the executed grasp lifted an object",
         },

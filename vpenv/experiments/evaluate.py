@@ -33,6 +33,7 @@ from vpenv.experiments.clutter_evaluate import (
 )
 from vpenv.experiments.episode_workers import close_worker, init_worker, run_in_worker
 from vpenv.experiments.stats import DEFAULT_TOPN, summarise_episodes, topn_curve
+from vpenv.machine import machine_facts
 from vpenv.timing import ms_since
 
 #: Episodes per Ray task (each runs every policy: a task lasts seconds).
@@ -237,6 +238,7 @@ def evaluate_policies(
             "workers": int(engine.workers),
             "topn": [int(n) for n in topn],
             "vpenv_version": __version__,
+            "machine": machine_facts(),
             "protocol": "episode i is env.reset(seed=seed+i) for every policy; one step per episode",
             "topn_definition": "per-episode (true positives among the n top-scoring positives) / n, misses count, averaged over episodes",
         },
