@@ -78,7 +78,8 @@ def machine_facts() -> dict:
 
 def numerics_key(facts: dict) -> tuple:
     """What must match for two machines to round alike: architecture, the kernels numpy and
-    torch dispatch to, and the numerical packages' versions (the CPU's name and count may differ)."""
+    torch dispatch to, and the numerical packages' versions (the CPU's name and count may differ).
+    Necessary, not sufficient: the C library's maths functions, for one, are not in it."""
     return (
         facts.get("arch"),
         tuple(facts.get("numpy_simd") or ()),
