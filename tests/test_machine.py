@@ -5,7 +5,7 @@ import json
 import numpy as np
 
 from vpenv import machine
-from vpenv.machine import machine_facts, numerics_key, summary
+from vpenv.machine import machine_facts, machine_summary, numerics_key
 
 
 def test_machine_facts_are_json_and_describe_this_process():
@@ -18,7 +18,7 @@ def test_machine_facts_are_json_and_describe_this_process():
     assert facts["torch_cpu_capability"] == torch.backends.cpu.get_cpu_capability()
     assert facts["avx512"] == ("AVX512F" in facts["numpy_simd"])
     assert set(facts["int8_dot_product"]) <= set(machine.INT8_DOT_FLAGS)
-    assert facts["cpu"] in summary(facts)
+    assert facts["cpu"] in machine_summary(facts)
 
 
 def test_numerics_key_ignores_the_cpu_name_and_count_but_not_the_kernels_or_versions():

@@ -88,7 +88,7 @@ def numerics_key(facts: dict) -> tuple:
     )
 
 
-def summary(facts: dict | None = None) -> str:
+def machine_summary(facts: dict | None = None) -> str:
     """One line for a benchmark's printout: CPU, CPU count, SIMD class and int8 dot product."""
     f = machine_facts() if facts is None else facts
     simd = "AVX-512" if f["avx512"] else ("AVX2" if "AVX2" in f["numpy_simd"] else f["arch"])

@@ -41,8 +41,7 @@ from typing import Any
 import numpy as np
 
 from vpenv.bench._output import write_figures
-from vpenv.machine import machine_facts
-from vpenv.machine import summary as machine_summary
+from vpenv.machine import machine_facts, machine_summary
 
 NAME = "clutter"
 HELP = "the cost of one 1-2-3 clutter attempt, piece by piece (ms and 320x240 renders), and a table's projected time"

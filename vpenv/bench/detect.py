@@ -53,8 +53,7 @@ import numpy as np
 from vpenv.bench._output import write_figures
 from vpenv.commands._args import add_channels_argument, image_size
 from vpenv.grasp.precisions import PRECISION_NAMES
-from vpenv.machine import machine_facts
-from vpenv.machine import summary as machine_summary
+from vpenv.machine import machine_facts, machine_summary
 from vpenv.timing import ms_since
 
 NAME = "detect"

@@ -42,8 +42,7 @@ from numpy.typing import ArrayLike
 
 from vpenv.bench._output import write_figures
 from vpenv.commands._args import image_size
-from vpenv.machine import machine_facts
-from vpenv.machine import summary as machine_summary
+from vpenv.machine import machine_facts, machine_summary
 
 NAME = "env"
 HELP = "ViewpointGrasp-v0 steps per second (1 env, async make_vec x2) and the step/render time ratio"

@@ -19,8 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from vpenv.machine import machine_facts
-from vpenv.machine import summary as machine_summary
+from vpenv.machine import machine_facts, machine_summary
 
 NAME = "render"
 HELP = "ms per depth render and per point-cloud conversion (with normals) at 160x120, 320x240, 640x480"

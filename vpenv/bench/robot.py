@@ -33,8 +33,7 @@ from pathlib import Path
 import numpy as np
 
 from vpenv.bench._output import write_figures
-from vpenv.machine import machine_facts
-from vpenv.machine import summary as machine_summary
+from vpenv.machine import machine_facts, machine_summary
 
 NAME = "robot"
 HELP = "IK, view reachability, grasp execution and physics costs of the Panda arm, beside a 320x240 render"

@@ -31,8 +31,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from vpenv.machine import machine_facts
-from vpenv.machine import summary as machine_summary
+from vpenv.machine import machine_facts, machine_summary
 
 NAME = "scale"
 HELP = (

@@ -33,7 +33,7 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.spatial import cKDTree
 
 from vpenv.grasp.grasps import GraspSet
-from vpenv.grasp.hand import HandGeometry, hand_box_corners
+from vpenv.grasp.hand import HandGeometry, lowest_hand_height
 from vpenv.pointcloud import PointCloud
 from vpenv.validation import require_positive
 
@@ -197,7 +197,6 @@ class MeshGroundTruth:
         self._hand_centre_x = 0.5 * (h.hand_depth - p.palm_thickness)
         half = np.array([0.5 * (h.hand_depth + p.palm_thickness), 0.5 * h.outer_diameter, h.hand_height])
         self._hand_radius = float(np.linalg.norm(half))
-        self._corners = hand_box_corners(h, p.palm_thickness)  # for the table test
         # For the pairs of a group of grasps without the sphere query (:meth:`_label_group`).
         self._bounds = self._points.min(axis=0), self._points.max(axis=0)
         self._points_t = np.ascontiguousarray(self._points.T)
@@ -320,10 +319,8 @@ class MeshGroundTruth:
         finite = np.all(np.isfinite(poses.reshape(n, -1)), axis=1)
         p = self.params
         # Table: the lowest corner of the hand's bounding box (which is part of the hand).
-        if p.table_collision:  # lowest_hand_height's computation, with the corners cached
-            top = np.asarray(poses, dtype=np.float64).reshape(-1, 4, 4)[:, 2]
-            lowest = (np.einsum("nj,kj->nk", top[:, :3], self._corners) + top[:, 3, None]).min(axis=1, initial=np.inf)
-            details.table = finite & (lowest < p.table_z)
+        if p.table_collision:
+            details.table = finite & (lowest_hand_height(poses, self.hand, p.palm_thickness) < p.table_z)
         # Grasps in the object frame.
         local = np.einsum("ij,njk->nik", self._pose_inv, np.where(finite[:, None, None], poses, np.eye(4)))
         rot, pos = local[:, :3, :3], local[:, :3, 3]

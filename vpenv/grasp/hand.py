@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass
+from functools import lru_cache
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -56,5 +57,14 @@ def hand_box_corners(hand: HandGeometry, palm_thickness: float = 0.01) -> NDArra
 def lowest_hand_height(poses: ArrayLike, hand: HandGeometry, palm_thickness: float = 0.01) -> NDArray[np.float64]:
     """World height ``(N,)`` of the lowest corner of each hand's bounding box (poses ``(N, 4, 4)``)."""
     poses = np.asarray(poses, dtype=np.float64).reshape(-1, 4, 4)
-    corners = hand_box_corners(hand, palm_thickness)
+    corners = _cached_box_corners(hand, float(palm_thickness))
     return (np.einsum("nj,kj->nk", poses[:, 2, :3], corners) + poses[:, 2, 3, None]).min(axis=1, initial=np.inf)
+
+
+@lru_cache(maxsize=16)
+def _cached_box_corners(hand: HandGeometry, palm_thickness: float) -> NDArray[np.float64]:
+    """:func:`hand_box_corners`, made once per hand (read-only): the label and detector table
+    tests call :func:`lowest_hand_height` for every batch."""
+    corners = hand_box_corners(hand, palm_thickness)
+    corners.setflags(write=False)
+    return corners

@@ -198,18 +198,22 @@ class TruePools:
         self._models.clear()
 
     # ------------------------------------------------------------------ internals
-    def _placements(self, model: ObjectModel) -> NDArray:
-        """:func:`canonical_placements` of ``model``, computed once per model object."""
+    def _entry(self, model: ObjectModel) -> tuple[ObjectModel, NDArray, dict[int, str]]:
+        """``model``'s :func:`canonical_placements` and memoised pool keys, made once per model
+        object (another object under the same name starts afresh)."""
         cached = self._models.get(model.name)
         if cached is None or cached[0] is not model:
             cached = (model, canonical_placements(model), {})
             self._models[model.name] = cached
-        return cached[1]
+        return cached
+
+    def _placements(self, model: ObjectModel) -> NDArray:
+        return self._entry(model)[1]
 
     def _key(self, model: ObjectModel, index: int, truth: MeshGroundTruth) -> str:
         """The pool's cache key (memoised per model object; the truth's settings are the env's,
         fixed for the life of this object)."""
-        keys = self._models[model.name][2] if model.name in self._models else {}
+        keys = self._entry(model)[2]
         if index not in keys:
             keys[index] = self._compute_key(model, index, truth)
         return keys[index]
