@@ -13,6 +13,7 @@ from vpenv.clutter import Attempt, ClutterConfig, ClutterSession
 from vpenv.clutter.strategy import AttemptPlan
 from vpenv.experiments import clutter_findings as cf
 from vpenv.experiments import clutter_report as cr
+from vpenv.experiments.paired import Verdict
 from vpenv.proportion import wilson_ci95
 
 # ---------------------------------------------------------------------------------------- Wilson
@@ -191,27 +192,29 @@ def test_deterministic_view_strips_timings_only():
 
 # ------------------------------------------------------------------------------ findings, report
 def _paperlike(rates, error="medium"):
-    """Results with the given success rate per strategy (100 attempts each) and paper-like failures."""
+    """Records and results with the given success rate per strategy (one round of 100 attempts
+    each) and paper-like failures."""
     records = []
     for name, rate in rates.items():
         ok = round(rate * 100)
         fk = (100 - ok) // 2 if name in ("1", "1-2") else (100 - ok) // 5
         outcomes = ["ok"] * ok + [FK] * fk + [GRASP] * (100 - ok - fk)
         records.append(_round(name, 0, outcomes, poured=ok + 1))
-    return cr.summarise(records, _config(error=error))
+    return records, cr.summarise(records, _config(error=error))
 
 
 def test_findings_follow_the_numbers():
-    agree = {v["finding"]: v for v in cf.findings(_paperlike({"1-2-3": 0.9, "1-2": 0.7, "1-3": 0.8, "1": 0.6}))}
-    ranking = next(v for f, v in agree.items() if f.startswith("ranking"))
-    assert ranking["agrees"] is True and "1-2-3 0.90 > 1-3 0.80 > 1-2 0.70 > 1 0.60" in ranking["evidence"]
-    fk = next(v for f, v in agree.items() if f.startswith("the alignment view: fk"))
-    assert fk["agrees"] is True
-    reverse = cf.findings(_paperlike({"1-2-3": 0.6, "1-2": 0.7, "1-3": 0.8, "1": 0.9}))
-    ranking = next(v for v in reverse if v["finding"].startswith("ranking"))
-    assert ranking["agrees"] is False
-    only = cf.findings(_paperlike({"1": 0.5}))  # one strategy: nothing compared, nothing claimed
-    assert only == []
+    records, results = _paperlike({"1-2-3": 0.9, "1-2": 0.7, "1-3": 0.8, "1": 0.6})
+    items = {v["finding"]: v for v in cf.findings(results, cr.paired_differences(records, results))}
+    ranking = next(v for f, v in items.items() if f.startswith("ranking"))
+    assert ranking["verdict"] is None and "1-2-3 0.90 > 1-3 0.80 > 1-2 0.70 > 1 0.60" in ranking["evidence"]
+    # one round: 100 attempts each, but a single cluster resolves nothing
+    claims = [v for v in items.values() if v["verdict"] is not None]
+    assert len(claims) == len(cf.PAPER_CLAIMS)
+    assert all(v["verdict"] is Verdict.NOT_RESOLVED for v in claims)
+    assert "+30.0 [-100.0, +100.0] points over 1 rounds" in items["success rate of 1-2-3 above that of 1"]["evidence"]
+    records, results = _paperlike({"1": 0.5})  # one strategy: nothing compared, nothing claimed
+    assert cf.findings(results, cr.paired_differences(records, results)) == []
 
 
 def test_sweep_and_report(tmp_path):
@@ -238,7 +241,9 @@ def test_sweep_and_report(tmp_path):
     assert "Command: `vpenv experiment clutter`" in report
     assert "### Table II" in report and "### Table III" in report and "## Error sweep" in report
     assert "](../medium/success_rate.png)" in report and "](../sweep.png)" in report
-    assert "1-2-3" not in report.split("## What reproduces")[1]  # not run, not claimed
+    reproduces = report.split("## What reproduces")[1]
+    assert "success rate of 1-2-3" not in reproduces  # not run, not claimed
+    assert "(not measured: 1-3 minus 1-2, 1-2-3 minus 1-2, 1-2-3 minus 1)" in reproduces  # a claim in part
     assert "VGN" not in report
 
 

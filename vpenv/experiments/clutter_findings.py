@@ -1,8 +1,12 @@
 """What the clutter experiment shows, stated from the numbers, and its report.
 
 :func:`findings` (one run), :func:`sweep_findings` (across error presets) compare the measured
-results with the paper's findings; each item says ``agrees`` / ``differs`` / ``measured`` (no
-counterpart in the paper) with its evidence, never a conclusion the numbers do not carry.
+results with the paper's findings. Each item has a ``verdict``: a :class:`Verdict`
+(``reproduces`` / ``opposite`` / ``not resolved``) for each of the paper's claims
+(:data:`PAPER_CLAIMS`), computed from the paired bootstrap intervals over rounds
+(:func:`vpenv.experiments.clutter_report.paired_differences`), or ``None`` (shown as
+``measured``) where the paper has no counterpart; and its evidence, never a conclusion the
+numbers do not carry.
 :func:`write_report` writes ``docs/clutter/report.md``-style markdown from result folders
 (:func:`vpenv.experiments.clutter_report.write_outputs`).
 """
@@ -14,14 +18,20 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-from vpenv.clutter import FAILURE_TYPES
 from vpenv.experiments.clutter_report import (
     GIGA_TABLE,
     PAPER_ORDER,
-    PAPER_TABLE2,
-    PAPER_TABLE3,
+    REPORT_MEASURES,
     VGN_NOTE,
+    attempts_line,
+    bootstrap_note,
+    difference_ci,
+    load_records,
     load_results,
+    paired_differences,
+    paired_markdown,
+    paper_difference,
+    points,
     preset_order,
     rate_ci,
     sweep_markdown,
@@ -29,14 +39,14 @@ from vpenv.experiments.clutter_report import (
     table3_markdown,
     vgn_table_markdown,
 )
+from vpenv.experiments.paired import PairedDifference, Verdict, combined_verdict
+from vpenv.robot import ERROR_PRESETS
 
 
-def _overlap(a: Sequence[float], b: Sequence[float]) -> bool:
-    return not (a[0] > b[1] or b[0] > a[1])
-
-
-def _verdict(finding: str, agrees: bool | None, evidence: str) -> dict[str, Any]:
-    return {"finding": finding, "agrees": agrees, "evidence": evidence}
+def _item(finding: str, verdict: Verdict | None, evidence: str) -> dict[str, Any]:
+    """One finding: its ``verdict`` (:class:`Verdict`; ``None``: no paper claim, the measurement
+    alone) and its ``evidence``."""
+    return {"finding": finding, "verdict": verdict, "evidence": evidence}
 
 
 def _ranking(order: Sequence[str], rates: Mapping[str, float]) -> str:
@@ -46,81 +56,84 @@ def _ranking(order: Sequence[str], rates: Mapping[str, float]) -> str:
     return text
 
 
-def findings(results: Mapping[str, Any]) -> list[dict[str, Any]]:
-    """Measured comparisons of one run with the paper's findings: each ``finding``, ``agrees``
-    (the measured direction is the paper's; ``None``: no paper counterpart) and ``evidence``.
-    Only what the run measured is stated."""
-    s = results["strategies"]
+def _part(measure: str, a: str, b: str, d: PairedDifference) -> str:
+    """``1-2-3 minus 1: +7.0 [+1.2, +12.9] points over 16 rounds (113/250 vs 85/224; paper +12.5)``."""
+    paper = paper_difference(measure, a, b)
+    return (
+        f"{a} minus {b}: {difference_ci(d)} points over {d.rounds} rounds ({d.events_a}/{d.attempts_a} vs "
+        f"{d.events_b}/{d.attempts_b}" + ("" if paper is None else f"; paper {points(paper)}") + ")"
+    )
+
+
+#: The paper's claims about Tables II-III (Sec. VI), each a set of pairs ``(measure, A, B)`` and
+#: the claimed sign of ``rate_A - rate_B``: a claim of several pairs holds when each does.
+PAPER_CLAIMS: tuple[tuple[str, tuple[tuple[str, str, str], ...], int], ...] = (
+    ("success rate of 1-2-3 above that of 1", (("success", "1-2-3", "1"),), 1),
+    ("success rate of 1-3 above that of 1 (the alignment view)", (("success", "1-3", "1"),), 1),
+    ("success rate of 1-2 above that of 1 (the smart view)", (("success", "1-2", "1"),), 1),
+    (
+        "success rate of 1-2-3 the highest",
+        (("success", "1-2-3", "1-3"), ("success", "1-2-3", "1-2"), ("success", "1-2-3", "1")),
+        1,
+    ),
+    (
+        "fk failures per attempt of 1-3 and 1-2-3 below those of 1 and 1-2 (the alignment view corrects "
+        "kinematic error)",
+        (("fk", "1-3", "1-2"), ("fk", "1-3", "1"), ("fk", "1-2-3", "1-2"), ("fk", "1-2-3", "1")),
+        -1,
+    ),
+)
+
+
+def claim_findings(paired: Mapping[tuple[str, str, str], PairedDifference]) -> list[dict[str, Any]]:
+    """The verdict of each of :data:`PAPER_CLAIMS` from the paired intervals ``paired``
+    (:func:`vpenv.experiments.clutter_report.paired_differences`), on the pairs measured (a claim
+    none of whose pairs was measured is left out; one measured only in part says which part)."""
     out: list[dict[str, Any]] = []
+    for finding, pairs, direction in PAPER_CLAIMS:
+        measured = [(key, paired[key]) for key in pairs if key in paired]
+        if not measured:
+            continue
+        verdicts = [d.verdict(direction) for _, d in measured]
+        missing = [f"{key[1]} minus {key[2]}" for key in pairs if key not in paired]
+        evidence = "; ".join(
+            f"{_part(m, a, b, d)} {v.value}" if len(measured) > 1 else _part(m, a, b, d)
+            for ((m, a, b), d), v in zip(measured, verdicts)
+        )
+        if missing:
+            evidence += f" (not measured: {', '.join(missing)})"
+        out.append(_item(finding, combined_verdict(verdicts), evidence))
+    return out
+
+
+def findings(
+    results: Mapping[str, Any], paired: Mapping[tuple[str, str, str], PairedDifference] | None = None
+) -> list[dict[str, Any]]:
+    """Measured comparisons of one run with the paper's findings: each ``finding``, ``verdict``
+    (:class:`Verdict` of a paper claim from the paired bootstrap intervals ``paired``,
+    :func:`vpenv.experiments.clutter_report.paired_differences` of the run's records; ``None``:
+    no paper counterpart, the measurement alone) and ``evidence``. Without ``paired`` no claim
+    is judged. Only what the run measured is stated."""
+    s = results["strategies"]
+    paired = paired or {}
     if results["config"].get("protocol", "paper") != "paper":
-        return _vgn_findings(results)
+        return _vgn_findings(results, paired)
+    out = claim_findings(paired)
     measured = [n for n in PAPER_ORDER if n in s and s[n]["attempts"] > 0]
     if len(measured) >= 2:
         order = sorted(measured, key=lambda n: (-s[n]["success_rate"], PAPER_ORDER.index(n)))
         paper = [n for n in PAPER_ORDER if n in measured]
-        ties = len({round(s[n]["success_rate"], 12) for n in measured}) < len(measured)
         out.append(
-            _verdict(
-                f"ranking by success rate (paper: {' > '.join(paper)})",
-                order == paper and not ties,
-                "measured " + _ranking(order, {n: s[n]["success_rate"] for n in order}),
-            )
-        )
-        best, worst = order[0], order[-1]
-        out.append(
-            _verdict(
-                f"highest ({best}) and lowest ({worst}) success rate told apart by their 95% intervals",
+            _item(
+                f"ranking by success rate, point estimates (paper: {' > '.join(paper)})",
                 None,
-                f"{best} {rate_ci(s[best])} vs {worst} {rate_ci(s[worst])}: intervals "
-                + ("overlap" if _overlap(s[best]["success_ci95"], s[worst]["success_ci95"]) else "do not overlap"),
-            )
-        )
-    pairs = (
-        ("1-3", "1", "the alignment view (view 3)"),
-        ("1-2-3", "1-2", "the alignment view after the smart view"),
-        ("1-2", "1", "the smart view (view 2)"),
-        ("1-2-3", "1-3", "the smart view before the alignment view"),
-    )
-    for a, b, what in pairs:
-        if not (a in s and b in s and s[a]["attempts"] and s[b]["attempts"]):
-            continue
-        gain = s[a]["success_rate"] - s[b]["success_rate"]
-        paper_gain = PAPER_TABLE2[a][2] - PAPER_TABLE2[b][2]
-        out.append(
-            _verdict(
-                f"{what}: success rate {a} minus {b} (paper {paper_gain:+.2f})",
-                (gain > 0) == (paper_gain > 0) if gain != 0 else False,
-                f"{gain:+.2f} ({rate_ci(s[a])} vs {rate_ci(s[b])}; intervals "
-                + ("overlap" if _overlap(s[a]["success_ci95"], s[b]["success_ci95"]) else "do not overlap")
-                + ")",
-            )
-        )
-    for a, b, kind, what in (
-        ("1-3", "1", "fk", "the alignment view"),
-        ("1-2-3", "1-2", "fk", "the alignment view after the smart view"),
-        ("1-2", "1", "grasp", "the smart view"),
-        ("1-2-3", "1-3", "grasp", "the smart view before the alignment view"),
-    ):
-        if not (a in s and b in s and s[a]["attempts"] and s[b]["attempts"]):
-            continue
-        i = FAILURE_TYPES.index(kind)
-        pa, pb = PAPER_TABLE3[a][i] / PAPER_TABLE2[a][0], PAPER_TABLE3[b][i] / PAPER_TABLE2[b][0]
-        ra, rb = s[a]["failure_rates_by_type"][kind], s[b]["failure_rates_by_type"][kind]
-        paper_dir = "fewer" if pa < pb else "more" if pa > pb else "as many"
-        ours_dir = "fewer" if ra < rb else "more" if ra > rb else "as many"
-        out.append(
-            _verdict(
-                f"{what}: {kind} failures per attempt, {a} vs {b} (paper: {paper_dir}, "
-                f"{PAPER_TABLE3[a][i]}/{PAPER_TABLE2[a][0]} = {pa:.3f} vs {PAPER_TABLE3[b][i]}/{PAPER_TABLE2[b][0]} = {pb:.3f})",
-                ours_dir == paper_dir,
-                f"{ours_dir}: {s[a]['failures_by_type'][kind]}/{s[a]['attempts']} = {ra:.3f} vs "
-                f"{s[b]['failures_by_type'][kind]}/{s[b]['attempts']} = {rb:.3f}",
+                "measured " + _ranking(order, {n: s[n]["success_rate"] for n in order}),
             )
         )
     if results["config"].get("error") == "none":
         fk = {n: v["failures_by_type"]["fk"] for n, v in s.items()}
         out.append(
-            _verdict(
+            _item(
                 "FK failures without any kinematic error (error preset none)",
                 None,
                 ", ".join(f"{n}: {k}" for n, k in fk.items())
@@ -145,7 +158,7 @@ def _diagnostic_findings(s: Mapping[str, Any]) -> list[dict[str, Any]]:
     errors = {n: d.get("median_pose_error_mm") for n, d in diag.items()}
     if any(e is not None for e in errors.values()):
         out.append(
-            _verdict(
+            _item(
                 "median distance of the executed grasp from the intended one (what the error does to a grasp; "
                 "the alignment view should shrink it)",
                 None,
@@ -153,7 +166,7 @@ def _diagnostic_findings(s: Mapping[str, Any]) -> list[dict[str, Any]]:
             )
         )
     out.append(
-        _verdict(
+        _item(
             "intended grasp true on the meshes / executed grasp true on the meshes",
             None,
             ", ".join(f"{n}: {d['intended_true_rate']:.2f} / {d['executed_true_rate']:.2f}" for n, d in diag.items()),
@@ -162,7 +175,7 @@ def _diagnostic_findings(s: Mapping[str, Any]) -> list[dict[str, Any]]:
     for n, d in diag.items():
         if "view3_replaced" in d:
             out.append(
-                _verdict(
+                _item(
                     f"{n}: success when the alignment view replaced the grasp by its closest candidate vs when "
                     "it found none close and kept the grasp planned so far",
                     None,
@@ -171,7 +184,7 @@ def _diagnostic_findings(s: Mapping[str, Any]) -> list[dict[str, Any]]:
             )
         if "view2_camera_low" in d:
             out.append(
-                _verdict(
+                _item(
                     f"{n}: success with the smart view's camera below vs at or above 0.2 m over the table",
                     None,
                     f"below {_share(d['view2_camera_low'])}, above {_share(d['view2_camera_high'])}",
@@ -180,21 +193,27 @@ def _diagnostic_findings(s: Mapping[str, Any]) -> list[dict[str, Any]]:
     return out
 
 
-def _vgn_findings(results: Mapping[str, Any]) -> list[dict[str, Any]]:
+def _vgn_findings(
+    results: Mapping[str, Any], paired: Mapping[tuple[str, str, str], PairedDifference]
+) -> list[dict[str, Any]]:
     s = results["strategies"]
     cfg = results["config"]
     out: list[dict[str, Any]] = []
     if "smart" in s and "fixed" in s and s["smart"]["attempts"] and s["fixed"]["attempts"]:
         for key, label in (("success", "GSR"), ("declutter", "DR")):
+            d = paired.get((key, "smart", "fixed"))
             a, b = s["smart"][f"{key}_rate"], s["fixed"][f"{key}_rate"]
-            overlap = _overlap(s["smart"][f"{key}_ci95"], s["fixed"][f"{key}_ci95"])
+            interval = (
+                "no round records, no interval"
+                if d is None
+                else f"{difference_ci(d)} points over {d.rounds} rounds, paired bootstrap over rounds"
+            )
             out.append(
-                _verdict(
+                _item(
                     f"{cfg['layout']}: {label} of smart (fixed view, then the smart view) minus fixed",
                     None,
-                    f"{a - b:+.3f} ({rate_ci(s['smart'], key)} vs {rate_ci(s['fixed'], key)}; intervals "
-                    + ("overlap" if overlap else "do not overlap")
-                    + ")",
+                    f"{interval} ({rate_ci(s['smart'], key)} vs {rate_ci(s['fixed'], key)}; "
+                    f"point difference {100 * (a - b):+.1f} points)",
                 )
             )
     published = GIGA_TABLE.get(cfg["layout"], {})
@@ -205,7 +224,7 @@ def _vgn_findings(results: Mapping[str, Any]) -> list[dict[str, Any]]:
         below = [m for m, (g, _) in published.items() if g > gsr]
         above = [m for m, (g, _) in published.items() if g <= gsr]
         out.append(
-            _verdict(
+            _item(
                 f"{cfg['layout']}: where {name}'s GSR falls among GIGA's published rows (different simulator and objects)",
                 None,
                 f"{gsr:.1f}%: at or above {', '.join(above) or 'none'}; below {', '.join(below) or 'none'}",
@@ -231,7 +250,7 @@ def sweep_findings(results_by_preset: Mapping[str, Mapping[str, Any]]) -> list[d
                 gains[p] = s[a]["success_rate"] - s[b]["success_rate"]
         if low in gains and high in gains and low != high:
             out.append(
-                _verdict(
+                _item(
                     f"alignment gain ({a} minus {b}) larger at error {high} than at {low} "
                     "(no sweep in the paper; the paper's reading: view 3 corrects kinematic error)",
                     None,
@@ -249,7 +268,7 @@ def sweep_findings(results_by_preset: Mapping[str, Mapping[str, Any]]) -> list[d
             values = list(rates.values())
             rising = all(x <= y for x, y in zip(values, values[1:]))
             out.append(
-                _verdict(
+                _item(
                     f"FK failures per attempt of {name} against the error",
                     None,
                     ", ".join(f"{p} {r:.3f}" for p, r in rates.items())
@@ -262,8 +281,22 @@ def sweep_findings(results_by_preset: Mapping[str, Mapping[str, Any]]) -> list[d
 # -- the report --------------------------------------------------------------------------------
 
 
-def _mark(agrees: bool | None) -> str:
-    return "measured" if agrees is None else ("agrees" if agrees else "differs")
+def _mark(verdict: Verdict | None) -> str:
+    return "measured" if verdict is None else verdict.value
+
+
+def _bullets(items: Sequence[Mapping[str, Any]]) -> list[str]:
+    return [f"- **{_mark(v['verdict'])}** - {v['finding']}: {v['evidence']}" for v in items]
+
+
+def run_paired(out_dir: str | os.PathLike, results: Mapping[str, Any]) -> dict[tuple[str, str, str], PairedDifference]:
+    """The paired differences of a :func:`write_outputs` folder's round records (success, ``fk``
+    and ``grasp`` rates; the VGN protocols also the declutter rate); empty when the folder holds
+    no ``rounds.jsonl``."""
+    if not (Path(out_dir) / "rounds.jsonl").is_file():
+        return {}
+    measures = REPORT_MEASURES if results["config"]["protocol"] == "paper" else (*REPORT_MEASURES, "declutter")
+    return paired_differences(load_records(out_dir), results, measures)
 
 
 def _link(path: Path, report_dir: Path) -> str:
@@ -324,12 +357,16 @@ def write_report(
     *,
     command: str | None = None,
     sweep_dir: str | os.PathLike | None = None,
+    rebuilt_with: str | None = None,
 ) -> Path:
     """Write the report (``docs/clutter/report.md`` style) of the :func:`write_outputs` folders
-    ``result_dirs`` to ``path``: the command, each run's config, Tables II + III beside the paper
-    (paper protocol), the VGN/GIGA table (VGN protocols), the error sweep (several presets of a
-    protocol; the figure when ``sweep_dir`` holds ``sweep.png``), the plots linked relative to the
-    report, and the measured comparisons with the paper (:func:`findings`, :func:`sweep_findings`)."""
+    ``result_dirs`` to ``path``: the command, each run's config, its attempts per strategy against
+    the headline bar, Tables II + III beside the paper (paper protocol), the VGN/GIGA table (VGN
+    protocols), the paired differences with their bootstrap intervals over rounds (from the
+    folders' round records), the error sweep (several presets of a protocol; the figure when
+    ``sweep_dir`` holds ``sweep.png``), the plots linked relative to the report, and the verdicts
+    on the paper's claims (:func:`findings`, :func:`sweep_findings`). ``rebuilt_with``: the
+    command that rebuilt the report from saved folders, stated under the run's command."""
     path = Path(path)
     report_dir = path.parent
     report_dir.mkdir(parents=True, exist_ok=True)
@@ -342,11 +379,14 @@ def write_report(
     lines = ["# Clutter clearing in simulation (paper Sec. VI, Tables II-III)", ""]
     if command:
         lines += [f"Command: `{command}`", ""]
+    if rebuilt_with:
+        lines += [f"Rebuilt from the saved data folders, without running a round: `{rebuilt_with}`", ""]
     lines += [
         "Each strategy plays the same rounds: round r has the same pile and the same kinematic/camera-mount "
         "error for every strategy (a paired design). Attempts are executed grasps; attempts that found no grasp "
         "are counted apart (`empty_attempts` in results.json). Success rates carry Wilson 95% intervals over "
-        "attempts. Failures are attributed exactly from the meshes: `grasp` (the planned grasp is false once the "
+        "attempts, which treat the attempts as independent; the paired differences between strategies resample "
+        "whole rounds instead. Failures are attributed exactly from the meshes: `grasp` (the planned grasp is false once the "
         "view's misregistration is undone), `fk` (it is true, but the pose the hand reached is not), `other` "
         "(approach refused, another object knocked, or the object slipped).",
         "",
@@ -355,13 +395,19 @@ def write_report(
         "comparable; the differences between strategies are what the comparison is about.",
         "",
     ]
+    paired = {d: run_paired(d, res) for d, res in runs}
     for d, res in runs:
         c = res["config"]
         lines += [f"## Run: protocol `{c['protocol']}`, error `{c['error']}`", "", _config_line(res), ""]
+        lines += [attempts_line(res), ""]
         if c["protocol"] == "paper":
             lines += ["### Table II", "", table2_markdown(res), "", "### Table III", "", table3_markdown(res), ""]
         else:
             lines += ["### Counts", "", table2_markdown(res), "", table3_markdown(res), ""]
+        if paired[d]:
+            lines += ["### Paired differences", "", bootstrap_note(paired[d]), "", paired_markdown(paired[d]), ""]
+        elif len(res["strategies"]) >= 2:
+            lines += ["This folder holds no round records (`rounds.jsonl`): no paired intervals, no verdicts.", ""]
         for name in ("success_rate.png", "failures_by_type.png"):
             if (d / name).is_file():
                 lines.append(f"![{name}]({_link(d / name, report_dir)})")
@@ -387,16 +433,17 @@ def write_report(
     lines += [
         "## What reproduces",
         "",
-        "Stated from the numbers above: **agrees** / **differs** = the measured direction is / is not the "
-        "paper's; **measured** = no counterpart in the paper, the measurement alone. Differences whose 95% "
-        "intervals overlap are not resolved by this many attempts.",
+        "Each of the paper's claims about Tables II-III judged by the paired bootstrap intervals of the "
+        "differences (the tables above): **reproduces** = every interval of the claim excludes 0 on the "
+        "paper's side; **opposite** = one excludes 0 on the other side; **not resolved** = otherwise (an "
+        "interval contains 0: this many rounds cannot tell). The intervals are 95% each, not simultaneous. "
+        "**measured** = no counterpart in the paper, the measurement alone.",
         "",
     ]
-    for _, res in runs:
+    for d, res in runs:
         c = res["config"]
         lines += [f"### protocol `{c['protocol']}`, error `{c['error']}`", ""]
-        items = findings(res)
-        lines += [f"- **{_mark(v['agrees'])}** - {v['finding']}: {v['evidence']}" for v in items] or [
+        lines += _bullets(findings(res, paired[d])) or [
             "- nothing to compare (fewer than two strategies with attempts)"
         ]
         lines.append("")
@@ -404,7 +451,67 @@ def write_report(
         items = sweep_findings(g)
         if items:
             lines += [f"### error sweep, protocol `{p}`", ""]
-            lines += [f"- **{_mark(v['agrees'])}** - {v['finding']}: {v['evidence']}" for v in items]
+            lines += _bullets(items)
             lines.append("")
     path.write_text("\n".join(lines).rstrip() + "\n")
     return path
+
+
+def result_folders(data_dir: str | os.PathLike) -> list[Path]:
+    """The :func:`write_outputs` folders of ``data_dir``: the folder itself when it holds
+    ``results.json``, else its sub-folders that do (one per error preset of a sweep), by protocol
+    and in :data:`vpenv.robot.ERROR_PRESETS` order. None raises ``ValueError``."""
+    root = Path(data_dir)
+    if (root / "results.json").is_file():
+        return [root]
+    found = {d: load_results(d) for d in sorted(root.iterdir()) if (d / "results.json").is_file()}
+    if not found:
+        raise ValueError(f"{root} holds no results.json, nor do its sub-folders")
+    protocols = list(dict.fromkeys(res["config"]["protocol"] for res in found.values()))
+    presets = list(ERROR_PRESETS)
+
+    def key(d: Path) -> tuple[int, int, str]:
+        c = found[d]["config"]
+        return (
+            protocols.index(c["protocol"]),
+            presets.index(c["error"]) if c["error"] in presets else len(presets),
+            d.name,
+        )
+
+    return sorted(found, key=key)
+
+
+def rebuild_report(data_dir: str | os.PathLike, path: str | os.PathLike) -> Path:
+    """Write the report of the saved folders of ``data_dir`` (:func:`result_folders`; the sweep
+    figure when ``data_dir`` holds ``sweep.png``) to ``path`` from their files alone: no round
+    is run."""
+    root = Path(data_dir)
+    sweep_dir = root if (root / "sweep.png").is_file() else None
+    rebuilt = f"python -m vpenv.experiments.clutter_findings {Path(data_dir).as_posix()} {Path(path).as_posix()}"
+    return write_report(path, result_folders(root), sweep_dir=sweep_dir, rebuilt_with=rebuilt)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``python -m vpenv.experiments.clutter_findings DATA_DIR REPORT``: :func:`rebuild_report`."""
+    import argparse
+    import sys
+
+    parser = argparse.ArgumentParser(
+        prog="python -m vpenv.experiments.clutter_findings",
+        description="Rebuild the clutter report from saved result folders (results.json, rounds.jsonl, "
+        "attempts.jsonl or attempts.jsonl.gz) without running a round.",
+    )
+    parser.add_argument("data_dir", help="a result folder, or a folder of them (one per error preset)")
+    parser.add_argument("report", help="the report to write, e.g. docs/clutter/report.md")
+    args = parser.parse_args(argv)
+    try:
+        out = rebuild_report(args.data_dir, args.report)
+    except (ValueError, OSError) as exc:
+        print(f"{parser.prog}: error: {exc}", file=sys.stderr)
+        return 2
+    print(f"wrote {out}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

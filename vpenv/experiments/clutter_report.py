@@ -16,6 +16,11 @@ this module turns them into the paper's artefacts and sets every number beside t
   ``gzip.open(path, "rt")`` read it), ``tables.md`` and the plots ``success_rate.png`` /
   ``failures_by_type.png``; :func:`load_records` rebuilds the round records from the JSONL
   files (plain or gzipped), so the outputs can be made again from saved records;
+* :func:`paired_differences`: per pair of strategies ``A - B`` the difference of the success rate
+  and of the ``fk`` / ``grasp`` failure rates, pooled over the rounds both played, with a paired
+  bootstrap interval over rounds (:mod:`vpenv.experiments.paired`), :func:`paired_markdown` its
+  table with the verdict on the paper's direction, :func:`attempts_line` the attempts per strategy
+  against the :data:`HEADLINE_ATTEMPTS` bar;
 * :func:`sweep`: success rate against the error magnitude, one line per strategy;
 * the plots are drawn by :mod:`vpenv.experiments.clutter_plots`; the report (Table II + III
   beside the paper, the VGN/GIGA table, the sweep, and what reproduces, stated from the
@@ -40,11 +45,19 @@ import os
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, fields
 from pathlib import Path
+from types import MappingProxyType
 from typing import Any
 
 import numpy as np
 
 from vpenv.clutter import FAILURE_TYPES, OTHER_CAUSES, STRATEGIES, ClutterConfig, StrategyParams
+from vpenv.experiments.paired import (
+    BOOTSTRAP_RESAMPLES,
+    BOOTSTRAP_SEED,
+    PairedDifference,
+    Verdict,
+    paired_difference,
+)
 from vpenv.proportion import wilson_ci95
 from vpenv.report_format import clean_json, format_value, write_json
 from vpenv.robot import ERROR_PRESETS
@@ -456,6 +469,190 @@ def tables_markdown(results: Mapping[str, Any]) -> str:
     return "\n".join(parts) + "\n"
 
 
+# -- paired comparisons ------------------------------------------------------------------------
+#: What a paired comparison compares: name -> (the event counted, its denominator, in words).
+PAIRED_MEASURES: Mapping[str, tuple[str, str, str]] = MappingProxyType(
+    {
+        "success": ("successes", "attempts", "success rate"),
+        "fk": ("fk", "attempts", "fk failures per attempt"),
+        "grasp": ("grasp", "attempts", "grasp failures per attempt"),
+        "other": ("other", "attempts", "other failures per attempt"),
+        "declutter": ("grasped", "poured", "declutter rate"),
+    }
+)
+#: The measures of the report's paired table (the paper's Tables II and III).
+REPORT_MEASURES: tuple[str, ...] = ("success", "fk", "grasp")
+#: The order of the strategies in a pair ``A - B``: A first (the paper's ranking, then VGN's).
+PAIR_ORDER: tuple[str, ...] = (*PAPER_ORDER, "smart", "fixed")
+#: Executed attempts per strategy a run needs for its tables to be headline tables.
+HEADLINE_ATTEMPTS = 600
+
+
+def round_counts(
+    records: Sequence[Mapping[str, Any]], strategy_names: Mapping[str, str]
+) -> dict[str, dict[int, dict[str, int]]]:
+    """Per strategy (report name; ``strategy_names`` maps it to the runner's) and round, the counts
+    the rates are made of: executed ``attempts``, ``successes``, failures by type (``fk``,
+    ``grasp``, ``other``; an unattributed failure counts as ``other``, as in
+    :func:`summarise_strategy`), objects ``poured`` and ``grasped``."""
+    runner_to_name = {runner: name for name, runner in strategy_names.items()}
+    out: dict[str, dict[int, dict[str, int]]] = {name: {} for name in strategy_names}
+    for r in records:
+        name = runner_to_name.get(r["strategy"])
+        if name is None:
+            continue
+        executed = [a for a in r["attempts"] if a["executed"]]
+        counts = {"attempts": len(executed), "successes": sum(1 for a in executed if a["success"])}
+        for kind in FAILURE_TYPES:
+            counts[kind] = 0
+        for a in executed:
+            if not a["success"]:
+                counts[a.get("failure") if a.get("failure") in FAILURE_TYPES else "other"] += 1
+        counts["poured"] = int(r["poured"])
+        counts["grasped"] = len(r["grasped"])
+        rnd = int(r["round"])
+        if rnd in out[name]:
+            raise ValueError(f"round {rnd} of strategy {name} appears twice in the records")
+        out[name][rnd] = counts
+    return out
+
+
+def strategy_pairs(names: Sequence[str]) -> list[tuple[str, str]]:
+    """Every pair ``(A, B)`` of ``names`` once, A before B in :data:`PAIR_ORDER` (strategies not in
+    it after those that are, in the given order)."""
+    rank = {n: (PAIR_ORDER.index(n) if n in PAIR_ORDER else len(PAIR_ORDER), i) for i, n in enumerate(names)}
+    ordered = sorted(dict.fromkeys(names), key=lambda n: rank[n])
+    return [(a, b) for i, a in enumerate(ordered) for b in ordered[i + 1 :]]
+
+
+def paired_differences(
+    records: Sequence[Mapping[str, Any]],
+    results: Mapping[str, Any],
+    measures: Sequence[str] = REPORT_MEASURES,
+    *,
+    resamples: int = BOOTSTRAP_RESAMPLES,
+    seed: int = BOOTSTRAP_SEED,
+) -> dict[tuple[str, str, str], PairedDifference]:
+    """``(measure, A, B) -> rate_A - rate_B`` with its bootstrap interval over the rounds both
+    played (:func:`vpenv.experiments.paired.paired_difference`), for every pair of
+    :func:`strategy_pairs` of ``results``' strategies that both have a denominator (attempts,
+    or objects poured); ``records`` are the run's round records (:func:`load_records`)."""
+    unknown = [m for m in measures if m not in PAIRED_MEASURES]
+    if unknown:
+        raise ValueError(f"unknown paired measure(s) {unknown}; choose from {', '.join(PAIRED_MEASURES)}")
+    cfg = results["config"]
+    names = list(results["strategies"])
+    counts = round_counts(records, {n: cfg.get("strategy_names", {}).get(n, n) for n in names})
+    out: dict[tuple[str, str, str], PairedDifference] = {}
+    for measure in measures:
+        event, total, _ = PAIRED_MEASURES[measure]
+        for a, b in strategy_pairs(names):
+            rounds = sorted(set(counts[a]) & set(counts[b]))
+            ca, cb = [counts[a][r] for r in rounds], [counts[b][r] for r in rounds]
+            if not rounds or not sum(c[total] for c in ca) or not sum(c[total] for c in cb):
+                continue
+            out[(measure, a, b)] = paired_difference(
+                [c[event] for c in ca],
+                [c[total] for c in ca],
+                [c[event] for c in cb],
+                [c[total] for c in cb],
+                resamples=resamples,
+                seed=seed,
+            )
+    return out
+
+
+def paper_rate(name: str, measure: str) -> float | None:
+    """The paper's rate of strategy ``name`` (Tables II-III: successes or failures of a type per
+    attempt); ``None`` where the paper has none."""
+    if name not in PAPER_TABLE2 or measure not in ("success", *FAILURE_TYPES):
+        return None
+    attempts, failures, _ = PAPER_TABLE2[name]
+    if measure == "success":
+        return (attempts - failures) / attempts
+    return PAPER_TABLE3[name][FAILURE_TYPES.index(measure)] / attempts
+
+
+def paper_difference(measure: str, a: str, b: str) -> float | None:
+    """The paper's ``rate_a - rate_b`` of ``measure`` (:func:`paper_rate`), ``None`` without one."""
+    ra, rb = paper_rate(a, measure), paper_rate(b, measure)
+    return None if ra is None or rb is None else ra - rb
+
+
+def paired_verdict(measure: str, a: str, b: str, d: PairedDifference) -> Verdict | None:
+    """The interval's :class:`Verdict` on the paper's direction of ``a - b`` (the sign of
+    :func:`paper_difference`); ``None`` where the paper has no such difference."""
+    paper = paper_difference(measure, a, b)
+    if paper is None or paper == 0:
+        return None
+    return d.verdict(1 if paper > 0 else -1)
+
+
+def points(x: float) -> str:
+    """A difference of rates in percentage points, signed, one decimal."""
+    return f"{100 * x:+.1f}"
+
+
+def difference_ci(d: PairedDifference) -> str:
+    """``+7.0 [+1.2, +12.9]``: the difference and its interval in percentage points."""
+    return f"{points(d.estimate)} [{points(d.ci95[0])}, {points(d.ci95[1])}]"
+
+
+def _share_of(k: int, n: int) -> str:
+    return f"{k}/{n} = {_rate(k, n):.3f}"
+
+
+def paired_markdown(paired: Mapping[tuple[str, str, str], PairedDifference]) -> str:
+    """The paired table: per measure and pair ``A minus B``, the rounds used, A's and B's pooled
+    counts, the difference [95 % bootstrap interval] in percentage points, the paper's difference
+    and the verdict on the paper's direction (``-`` where the paper has none)."""
+    head = "| measure | A minus B | rounds | A | B | difference, points [95% CI] | paper, points | verdict |"
+    lines = [head, "|" + "---|" * (head.count("|") - 1)]
+    for (measure, a, b), d in paired.items():
+        paper = paper_difference(measure, a, b)
+        v = paired_verdict(measure, a, b, d)
+        lines.append(
+            f"| {PAIRED_MEASURES[measure][2]} | {a} minus {b} | {d.rounds} | {_share_of(d.events_a, d.attempts_a)} | "
+            f"{_share_of(d.events_b, d.attempts_b)} | {difference_ci(d)} | "
+            f"{'-' if paper is None else points(paper)} | {'-' if v is None else v.value} |"
+        )
+    return "\n".join(lines)
+
+
+def bootstrap_note(paired: Mapping[tuple[str, str, str], PairedDifference]) -> str:
+    """How the paired table's intervals were made (the draws, the seed, the method)."""
+    d = next(iter(paired.values()), None)
+    resamples = BOOTSTRAP_RESAMPLES if d is None else max(v.resamples for v in paired.values())
+    seed = BOOTSTRAP_SEED if d is None else d.seed
+    return (
+        f"A minus B: the difference of the two pooled rates over the rounds both strategies played, in "
+        f"percentage points. The 95% "
+        f"intervals are percentile bootstrap intervals over rounds: {resamples} draws of the rounds with "
+        f"replacement (`numpy.random.default_rng({seed})`), the same drawn rounds for A and B (paired), "
+        "since a round gives every strategy the same pile and error and its attempts are not independent. "
+        "Verdict, on the sign of the paper's difference (its Tables II-III, whether or not its own counts "
+        "resolve it): **reproduces** = the interval excludes 0 on the paper's side, **opposite** = it excludes "
+        "0 on the other side, **not resolved** = it contains 0."
+    )
+
+
+def attempts_line(results: Mapping[str, Any], bar: int = HEADLINE_ATTEMPTS) -> str:
+    """Executed attempts per strategy and whether every strategy reaches ``bar`` of them (the bar
+    for headline tables)."""
+    s = results["strategies"]
+    if not s:
+        return "No strategy was run."
+    counts = ", ".join(f"{n} {v['attempts']}" for n, v in s.items())
+    fewest = min(v["attempts"] for v in s.values())
+    verdict_text = (
+        f"every strategy reaches the {bar} executed attempts per strategy of a headline table."
+        if fewest >= bar
+        else f"below the {bar} executed attempts per strategy of a headline table (the fewest, {fewest}, is "
+        f"{100 * fewest / bar:.0f}% of it): preliminary tables."
+    )
+    return f"Executed attempts per strategy: {counts}; " + verdict_text
+
+
 # -- plots -------------------------------------------------------------------------------------
 def _jsonl(path: Path, rows: Iterable[Mapping[str, Any]]) -> None:
     with open(path, "w") as fh:
@@ -630,18 +827,33 @@ def sweep(
 # -- what reproduces ---------------------------------------------------------------------------
 __all__ = [
     "GIGA_TABLE",
+    "HEADLINE_ATTEMPTS",
+    "PAIRED_MEASURES",
+    "PAIR_ORDER",
     "PAPER_ORDER",
     "PAPER_TABLE2",
     "PAPER_TABLE3",
     "PROTOCOLS",
+    "REPORT_MEASURES",
     "Protocol",
+    "attempts_line",
+    "bootstrap_note",
     "config_from_dict",
     "deterministic_view",
+    "difference_ci",
     "load_records",
     "load_results",
+    "paired_differences",
+    "paired_markdown",
+    "paired_verdict",
+    "paper_difference",
+    "paper_rate",
+    "points",
     "protocol",
     "protocol_config",
+    "round_counts",
     "runner_strategies",
+    "strategy_pairs",
     "summarise",
     "summarise_strategy",
     "sweep",
