@@ -169,3 +169,31 @@ def test_rebuild_report_from_a_folder_of_presets(tmp_path, capsys):
     (tmp_path / "empty").mkdir()
     assert cf.main([str(tmp_path / "empty"), str(out)]) == 2
     assert "holds no results.json" in capsys.readouterr().err
+
+
+def test_view_corrections_are_tabled_when_the_views_recorded_them(tmp_path):
+    records, results = _run(*PAPERLIKE, rounds=3)
+    assert cr.registration_summary(records, RUNNER) == {}  # records without corrections: no table
+    sizes = iter([(0.004, 2.0, "applied"), (0.002, 1.0, "applied"), (0.05, 20.0, "rejected"), (0.001, 0.5, "kept")])
+    for r in records:
+        if r["strategy"] == "1-3" and r["round"] == 0:
+            for a, (t, rot, outcome) in zip(r["attempts"], sizes):
+                a["views"] = [
+                    {"view": 1, "step": "first"},
+                    {
+                        "view": 3,
+                        "step": "alignment",
+                        "registration": {"outcome": outcome, "translation": t, "rotation_deg": rot},
+                    },
+                ]
+    summary = cr.registration_summary(records, RUNNER)
+    assert list(summary) == ["1-3"]
+    assert summary["1-3"]["views"] == 4 and summary["1-3"]["outcomes"] == {"applied": 2, "kept": 1, "rejected": 1}
+    assert summary["1-3"]["translation_mm"] == pytest.approx(3.0) and summary["1-3"]["rotation_deg"] == pytest.approx(
+        1.5
+    )
+    table = cr.registration_markdown(summary)
+    assert "| 1-3 | 4 | 2 (50%) | 1 (25%) | 1 (25%) | 3.0 | 1.5 |" in table
+    cr.write_outputs(records, ClutterConfig(num_objects=3, pool_size=6), tmp_path, plots=False)
+    report = cf.write_report(tmp_path / "report.md", [tmp_path]).read_text()
+    assert "### View corrections" in report and "| 1-3 | 4 | 2 (50%)" in report

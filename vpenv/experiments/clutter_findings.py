@@ -34,6 +34,8 @@ from vpenv.experiments.clutter_report import (
     points,
     preset_order,
     rate_ci,
+    registration_markdown,
+    registration_summary,
     sweep_markdown,
     table2_markdown,
     table3_markdown,
@@ -289,14 +291,25 @@ def _bullets(items: Sequence[Mapping[str, Any]]) -> list[str]:
     return [f"- **{_mark(v['verdict'])}** - {v['finding']}: {v['evidence']}" for v in items]
 
 
-def run_paired(out_dir: str | os.PathLike, results: Mapping[str, Any]) -> dict[tuple[str, str, str], PairedDifference]:
-    """The paired differences of a :func:`write_outputs` folder's round records (success, ``fk``
-    and ``grasp`` rates; the VGN protocols also the declutter rate); empty when the folder holds
-    no ``rounds.jsonl``."""
-    if not (Path(out_dir) / "rounds.jsonl").is_file():
+def run_records(out_dir: str | os.PathLike) -> list[dict[str, Any]] | None:
+    """The round records of a :func:`write_outputs` folder (:func:`load_records`), ``None`` when it
+    holds no ``rounds.jsonl``."""
+    return load_records(out_dir) if (Path(out_dir) / "rounds.jsonl").is_file() else None
+
+
+def run_paired(
+    records: Sequence[Mapping[str, Any]] | None, results: Mapping[str, Any]
+) -> dict[tuple[str, str, str], PairedDifference]:
+    """The paired differences of a run's round records (success, ``fk`` and ``grasp`` rates; the
+    VGN protocols also the declutter rate); empty without records."""
+    if records is None:
         return {}
     measures = REPORT_MEASURES if results["config"]["protocol"] == "paper" else (*REPORT_MEASURES, "declutter")
-    return paired_differences(load_records(out_dir), results, measures)
+    return paired_differences(records, results, measures)
+
+
+def _strategy_names(results: Mapping[str, Any]) -> dict[str, str]:
+    return {n: results["config"].get("strategy_names", {}).get(n, n) for n in results["strategies"]}
 
 
 def _link(path: Path, report_dir: Path) -> str:
@@ -395,7 +408,8 @@ def write_report(
         "comparable; the differences between strategies are what the comparison is about.",
         "",
     ]
-    paired = {d: run_paired(d, res) for d, res in runs}
+    records = {d: run_records(d) for d, _ in runs}
+    paired = {d: run_paired(records[d], res) for d, res in runs}
     for d, res in runs:
         c = res["config"]
         lines += [f"## Run: protocol `{c['protocol']}`, error `{c['error']}`", "", _config_line(res), ""]
@@ -408,6 +422,17 @@ def write_report(
             lines += ["### Paired differences", "", bootstrap_note(paired[d]), "", paired_markdown(paired[d]), ""]
         elif len(res["strategies"]) >= 2:
             lines += ["This folder holds no round records (`rounds.jsonl`): no paired intervals, no verdicts.", ""]
+        corrections = registration_summary(records[d] or [], _strategy_names(res))
+        if corrections:
+            lines += [
+                "### View corrections",
+                "",
+                "The corrections the views recorded (the alignment view's registration of the target's cloud): "
+                "how often each was applied or rejected, and their median size.",
+                "",
+                registration_markdown(corrections),
+                "",
+            ]
         for name in ("success_rate.png", "failures_by_type.png"):
             if (d / name).is_file():
                 lines.append(f"![{name}]({_link(d / name, report_dir)})")

@@ -653,6 +653,66 @@ def attempts_line(results: Mapping[str, Any], bar: int = HEADLINE_ATTEMPTS) -> s
     return f"Executed attempts per strategy: {counts}; " + verdict_text
 
 
+def registration_summary(
+    records: Sequence[Mapping[str, Any]], strategy_names: Mapping[str, str]
+) -> dict[str, dict[str, Any]]:
+    """Per strategy (report name), the corrections the views recorded (a view's ``registration``
+    entry, e.g. the alignment view's: ``outcome``, ``translation`` in m, ``rotation_deg``):
+    ``views`` with one, ``outcomes`` counted (``applied``, ``rejected``, ...), and the median
+    ``translation_mm`` and ``rotation_deg`` over them (``None`` without values). Strategies whose
+    views recorded none are left out, so records from before corrections existed give ``{}``."""
+    runner_to_name = {runner: name for name, runner in strategy_names.items()}
+    found: dict[str, list[Mapping[str, Any]]] = {}
+    for r in records:
+        name = runner_to_name.get(r["strategy"])
+        for a in r["attempts"] if name is not None else ():
+            for v in a.get("views") or ():
+                reg = v.get("registration")
+                if isinstance(reg, Mapping) and reg.get("outcome") is not None:
+                    found.setdefault(name, []).append(reg)
+    out: dict[str, dict[str, Any]] = {}
+    for name in strategy_names:
+        regs = found.get(name)
+        if not regs:
+            continue
+        outcomes: dict[str, int] = {}
+        for reg in regs:
+            outcomes[str(reg["outcome"])] = outcomes.get(str(reg["outcome"]), 0) + 1
+        out[name] = {
+            "views": len(regs),
+            "outcomes": dict(sorted(outcomes.items())),
+            "translation_mm": _median_of(regs, "translation", 1000.0),
+            "rotation_deg": _median_of(regs, "rotation_deg"),
+        }
+    return out
+
+
+def _median_of(rows: Sequence[Mapping[str, Any]], key: str, scale: float = 1.0) -> float | None:
+    values = [float(row[key]) * scale for row in rows if isinstance(row.get(key), (int, float))]
+    values = [x for x in values if np.isfinite(x)]
+    return float(np.median(values)) if values else None
+
+
+def registration_markdown(summary: Mapping[str, Mapping[str, Any]]) -> str:
+    """:func:`registration_summary` as a table: views with a correction, the share of each
+    outcome, the median translation and rotation of the corrections."""
+    outcomes = list(dict.fromkeys(["applied", "rejected", *(o for s in summary.values() for o in s["outcomes"])]))
+    head = (
+        "| strategy | views with a correction | "
+        + " | ".join(outcomes)
+        + " | median translation, mm | median rotation, deg |"
+    )
+    lines = [head, "|" + "---|" * (head.count("|") - 1)]
+    for name, s in summary.items():
+        shares = " | ".join(
+            f"{s['outcomes'].get(o, 0)} ({100 * s['outcomes'].get(o, 0) / s['views']:.0f}%)" for o in outcomes
+        )
+        lines.append(
+            f"| {name} | {s['views']} | {shares} | {_fmt(s['translation_mm'], 1)} | {_fmt(s['rotation_deg'], 1)} |"
+        )
+    return "\n".join(lines)
+
+
 # -- plots -------------------------------------------------------------------------------------
 def _jsonl(path: Path, rows: Iterable[Mapping[str, Any]]) -> None:
     with open(path, "w") as fh:
@@ -851,6 +911,8 @@ __all__ = [
     "points",
     "protocol",
     "protocol_config",
+    "registration_markdown",
+    "registration_summary",
     "round_counts",
     "runner_strategies",
     "strategy_pairs",
