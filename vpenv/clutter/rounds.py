@@ -63,6 +63,9 @@ class ClutterConfig:
         strategy: :class:`StrategyParams`.
         max_failures_in_row: end a round after this many failed grasps in a row (any type, any
             object; ``None``: no such rule). The VGN/GIGA clutter-removal protocol uses 2.
+        classifier: the ``gpd`` detector's weights: a weights file or a shipped name
+            (:func:`vpenv.grasp.resolve.resolve_classifier`); ``None`` (default): the shipped
+            default. Weights that record their hand must be the robot's hand's.
     """
 
     num_objects: int = 10
@@ -80,6 +83,7 @@ class ClutterConfig:
     max_empty: int = 3
     strategy: StrategyParams = field(default_factory=StrategyParams)
     max_failures_in_row: int | None = None
+    classifier: str | None = None
 
     def __post_init__(self) -> None:
         if self.error not in ERROR_PRESETS:
@@ -99,6 +103,8 @@ class ClutterConfig:
         n = self.max_failures_in_row
         if n is not None and (isinstance(n, bool) or int(n) != n or n < 1):
             raise ValueError(f"max_failures_in_row must be a positive integer or None, got {n!r}")
+        if self.classifier is not None and (not isinstance(self.classifier, str) or not self.classifier):
+            raise ValueError(f"classifier must be a weights file, a shipped name or None, got {self.classifier!r}")
 
     @property
     def attempts_cap(self) -> int:
@@ -122,7 +128,9 @@ def make_pool(config: ClutterConfig) -> list:
 
 
 def _evaluator(config: ClutterConfig, samples: int) -> ViewEvaluator:
-    settings = DetectorSettings(name=config.detector, num_samples=samples, hand=PANDA_HAND)
+    settings = DetectorSettings(
+        name=config.detector, num_samples=samples, hand=PANDA_HAND, classifier=config.classifier
+    )
     return ViewEvaluator(PerceptionConfig(noise=config.noise, roi_radius=config.strategy.roi_radius, detector=settings))
 
 

@@ -1,5 +1,5 @@
-"""``vpenv detector generate|merge|train|calibrate|eval``: classifier training data, training,
-int8 calibration, held-out metrics."""
+"""``vpenv detector generate|merge|train|calibrate|eval|pile-precision``: classifier training data,
+training, int8 calibration, held-out metrics, and the top-1 precision on held-out piles."""
 
 from __future__ import annotations
 
@@ -31,7 +31,11 @@ DESCRIPTION = (
     "stopping; writes classifier_{C}ch.pt and the card classifier.json/.md. eval: metrics on the test "
     "objects (never seen in training) for each variant and inference precision. calibrate: measure the "
     "activation ranges int8 inference needs on a seeded sample of training images and store them in the "
-    "weights files (train does it too)."
+    "weights files (train does it too). --hand panda: candidates, images and labels of the Panda gripper "
+    "(weights trained on them record the hand and refuse another). --scenes piles: poured piles, wrist views "
+    "placed as the clutter strategy's views 1/2/3, labels by the clutter ground truth (neighbours count). "
+    "pile-precision: the clutter experiment's detector on held-out piles, its top-1 grasp per view "
+    "labelled in the pile."
 )
 
 
@@ -52,6 +56,39 @@ def _channels(text: str) -> list[int]:
     if not values or any(v not in CHANNEL_VARIANTS for v in values):
         raise argparse.ArgumentTypeError(f"channels must be a comma list of 15, 12, 3 (got {text!r})")
     return values
+
+
+def _view_kinds(text: str) -> tuple[int, ...]:
+    try:
+        values = tuple(int(v) for v in text.split(",") if v.strip())
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"view kinds must be a comma list of 1, 2, 3 (got {text!r})") from exc
+    if not values or any(v not in (1, 2, 3) for v in values) or len(set(values)) != len(values):
+        raise argparse.ArgumentTypeError(f"view kinds must be a comma list of 1, 2, 3 (got {text!r})")
+    return values
+
+
+def _exclude(text: str) -> tuple[str, ...]:
+    """``--exclude-objects``: object names, ``clutter-meshes`` standing for the clutter experiment's."""
+    names: list[str] = []
+    for name in (v.strip() for v in text.split(",")):
+        if name == "clutter-meshes":
+            from vpenv.training.dataset import clutter_pool_meshes
+
+            names += clutter_pool_meshes()
+        elif name:
+            names.append(name)
+    return tuple(dict.fromkeys(names))
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a positive integer, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be a positive integer, got {text!r}")
+    return value
 
 
 def _add_data_argument(parser: argparse.ArgumentParser, help: str) -> None:
@@ -88,6 +125,43 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         choices=["roi", "target"],
         help="roi: every candidate in the ROI ball around a random object point (default); "
         "target: only those in the neighbourhood of a true target grasp, as the env's reward counts",
+    )
+    g.add_argument(
+        "--hand",
+        default="gpd",
+        choices=["gpd", "panda"],
+        help="gpd: GPD's hand (default, the shipped data); panda: the Panda gripper (PANDA_HAND), its image volume",
+    )
+    g.add_argument(
+        "--scenes",
+        default="isolated",
+        choices=["isolated", "piles"],
+        help="isolated: one object per scene (default); piles: poured piles of the split's objects (the "
+        "clutter experiment's pile settings), wrist views 1/2/3, clutter ground-truth labels",
+    )
+    g.add_argument("--piles", type=int, default=20, help="--scenes piles: piles of training objects (default: 20)")
+    g.add_argument("--test-piles", type=int, default=None, help="piles of test objects (default: as --piles)")
+    g.add_argument("--pile-objects", type=int, default=10, help="objects poured per pile (default: 10)")
+    g.add_argument(
+        "--view-kinds",
+        type=_view_kinds,
+        default=(1, 2, 3),
+        help="the clutter views rendered per pile, comma list of 1, 2, 3 (default: 1,2,3)",
+    )
+    g.add_argument("--views-per-kind", type=int, default=4, help="views of each kind per pile (default: 4)")
+    g.add_argument(
+        "--fit-width",
+        type=float,
+        default=0.07,
+        help="a pile's objects are at most this wide across their middle extent, m (default: 0.07, the clutter pool's)",
+    )
+    g.add_argument(
+        "--exclude-objects",
+        type=_exclude,
+        default=(),
+        metavar="NAMES",
+        help="object names left out of every set, comma-separated; clutter-meshes = the clutter experiment's "
+        "pybullet meshes (keeps them unseen in training)",
     )
     add_engine_arguments(g)
     g.add_argument("--seed", type=int, default=0, help="seeds the object choice and (unless --view-seed) the views")
@@ -143,6 +217,39 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     c.add_argument("--seed", type=int, default=0)
 
+    pp = sub.add_parser(
+        "pile-precision",
+        help="top-1 precision of the clutter experiment's detector on held-out piles, per view",
+        description=DESCRIPTION,
+    )
+    pp.add_argument(
+        "--weights",
+        default=None,
+        help="classifier weights file or shipped name (default: the shipped default, trained on GPD-hand candidates)",
+    )
+    pp.add_argument("--piles", type=_positive_int, default=10, help="held-out piles (default: 10)")
+    pp.add_argument(
+        "--attempts-per-pile", type=_positive_int, default=1, help="attempts (views 1, 2, 3) per pile (default: 1)"
+    )
+    pp.add_argument("--seed", type=int, default=0, help="seeds the piles and the views (default: 0)")
+    pp.add_argument(
+        "--hand",
+        default="panda",
+        choices=["gpd", "panda"],
+        help="the detector's hand (default: panda, the clutter one)",
+    )
+    pp.add_argument(
+        "--objects",
+        default="boxes,cylinders,pybullet",
+        help="object sets whose test split (seed 0) the piles are poured from (default: boxes,cylinders,pybullet)",
+    )
+    pp.add_argument("--pile-objects", type=_positive_int, default=10, help="objects per pile (default: 10)")
+    pp.add_argument("--fit-width", type=float, default=0.07, help="widest middle extent of a pile's objects, m")
+    pp.add_argument("--noise", default="none", choices=list(NOISE_MODELS), help="wrist camera depth noise")
+    pp.add_argument("--out", default=None, help="write the results to this JSON file")
+    add_engine_arguments(pp)
+    pp.add_argument("--no-progress", action="store_true")
+
     e = sub.add_parser("eval", help="held-out metrics per channel variant", description=DESCRIPTION)
     _add_data_argument(e, "dataset(s) written by `vpenv detector generate` (their test objects are used)")
     e.add_argument(
@@ -171,7 +278,9 @@ def run(args: argparse.Namespace) -> int:
         return _eval(args)
     if action == "calibrate":
         return _calibrate(args)
-    print("usage: vpenv detector {generate,merge,train,calibrate,eval} ...", file=sys.stderr)
+    if action == "pile-precision":
+        return _pile_precision(args)
+    print("usage: vpenv detector {generate,merge,train,calibrate,eval,pile-precision} ...", file=sys.stderr)
     return 2
 
 
@@ -180,6 +289,10 @@ def _command_line(args: argparse.Namespace) -> str:
     parts = ["vpenv", "detector", args.detector_command]
     for key, value in sorted(vars(args).items()):
         if key in ("detector_command", "command", "_run") or value is None or value is False:
+            continue
+        if isinstance(value, tuple):
+            value = list(value)
+        if isinstance(value, list) and not value:
             continue
         flag = "--" + key.replace("_", "-")
         if value is True:
@@ -198,7 +311,8 @@ def _command_line(args: argparse.Namespace) -> str:
 #: ``detector generate`` options that are :class:`~vpenv.training.dataset.GenerationConfig` fields.
 _GENERATION_OPTIONS = (
     "objects", "max_per_set", "views_per_object", "test_views_per_object", "noise", "roi_radius",
-    "num_samples", "max_per_class", "seed", "view_seed", "candidates",
+    "num_samples", "max_per_class", "seed", "view_seed", "candidates", "hand", "scenes", "piles", "test_piles",
+    "pile_objects", "view_kinds", "views_per_kind", "fit_width", "exclude_objects",
 )  # fmt: skip
 #: ``detector train`` options that are :class:`~vpenv.training.classifier_training.TrainConfig` fields.
 _TRAIN_OPTIONS = ("epochs", "batch_size", "lr", "val_fraction", "patience", "seed", "threads", "max_train")
@@ -216,13 +330,21 @@ def _generate(args: argparse.Namespace) -> int:
     size = image_size_option(args.image_size)
     if size is None:
         return 2
-    config = GenerationConfig(width=size[0], height=size[1], **option_values(args, _GENERATION_OPTIONS))
+    try:
+        config = GenerationConfig(width=size[0], height=size[1], **option_values(args, _GENERATION_OPTIONS))
+    except ValueError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
     engine = engine_from_args(args, "vpenv detector generate")
     if engine is None:
         return 2
     t0 = time.perf_counter()
-    with engine:
-        data = generate_dataset(config, progress=not args.no_progress, engine=engine)
+    try:
+        with engine:
+            data = generate_dataset(config, progress=not args.no_progress, engine=engine)
+    except ValueError as exc:  # e.g. a split with too few objects for a pile
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
     seconds = time.perf_counter() - t0
     info = dataset_info(data)
     info["command"] = _command_line(args)
@@ -310,6 +432,7 @@ def _train(args: argparse.Namespace) -> int:
 
 
 def _calibrate(args: argparse.Namespace) -> int:
+    from vpenv.grasp.classifier import weights_file_name
     from vpenv.training.calibration import calibrate_variant
     from vpenv.training.cards import CARD_FILE, read_card, write_cards
 
@@ -319,6 +442,10 @@ def _calibrate(args: argparse.Namespace) -> int:
     folder = Path(args.weights)
     card = read_card(folder)
     for channels in args.channels:
+        mismatch = _weights_hand_error(folder / weights_file_name(channels), data)
+        if mismatch:
+            print(f"error: {mismatch}", file=sys.stderr)
+            return 1
         try:
             record, path = calibrate_variant(
                 folder,
@@ -338,6 +465,59 @@ def _calibrate(args: argparse.Namespace) -> int:
     if card:
         write_cards(folder, card)
         print(f"updated {folder / CARD_FILE} and the cards")
+    return 0
+
+
+def _weights_hand_error(path: Path, data: dict) -> str | None:
+    """A one-line reason when the weights at ``path`` record another hand than ``data``'s."""
+    from vpenv.grasp.classifier import GraspClassifier
+    from vpenv.training.dataset import dataset_hand
+
+    try:
+        hand = GraspClassifier.load(path).meta.get("hand")
+    except ValueError:
+        return None  # a missing or unreadable file: the action names it itself
+    have = dataset_hand(data) if "config" in data else None
+    if hand is None or have is None or hand == have:
+        return None
+    return f"{path}: weights trained for the {hand} hand cannot be measured on {have}-hand data"
+
+
+def _pile_precision(args: argparse.Namespace) -> int:
+    from vpenv.experiments.pile_precision import PilePrecisionConfig, pile_precision, precision_table
+    from vpenv.report_format import write_json
+
+    prog = "vpenv detector pile-precision"
+    try:
+        config = PilePrecisionConfig(
+            weights=args.weights,
+            piles=args.piles,
+            attempts_per_pile=args.attempts_per_pile,
+            seed=args.seed,
+            hand=args.hand,
+            objects=args.objects,
+            pile_objects=args.pile_objects,
+            fit_width=args.fit_width,
+            noise=args.noise,
+        )
+    except ValueError as exc:
+        print(f"{prog}: error: {exc}", file=sys.stderr)
+        return 2
+    engine = engine_from_args(args, prog)
+    if engine is None:
+        return 2
+    try:
+        with engine:
+            results = pile_precision(config, engine=engine, progress=not args.no_progress)
+    except ValueError as exc:  # weights of another hand, unreadable weights, too few objects
+        print(f"{prog}: error: {exc}", file=sys.stderr)
+        return 1
+    results["command"] = _command_line(args)
+    print(precision_table(results))
+    print(f"{config.piles} held-out piles in {results['seconds']:.0f} s; classifier: {results['classifier']}")
+    if args.out:
+        write_json(args.out, results)
+        print(f"wrote {args.out}")
     return 0
 
 
@@ -364,6 +544,10 @@ def _eval(args: argparse.Namespace) -> int:
     )
     for channels in args.channels:
         path = Path(args.weights) / weights_file_name(channels)
+        mismatch = _weights_hand_error(path, data)
+        if mismatch:
+            print(f"error: {mismatch}", file=sys.stderr)
+            return 1
         for inference in args.precision:
             try:
                 m = evaluate_precision(path, channels, inference, data, test_idx)

@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import shlex
 import sys
 
@@ -143,7 +144,27 @@ def add_clutter_arguments(sub) -> None:
         "--noise", default="none", choices=list(NOISE_MODELS), help="wrist camera depth noise (default: none)"
     )
     add_detector_argument(cl)
+    cl.add_argument(
+        "--classifier",
+        default=None,
+        metavar="WEIGHTS",
+        help="the gpd detector's weights: a weights file (e.g. trained on Panda-hand data by `vpenv detector "
+        "train`) or a shipped name (noise-augmented); default: the shipped default weights",
+    )
     cl.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def check_clutter_classifier(config) -> None:
+    """Load ``config.classifier`` and check it against the clutter detector's hand (the Panda's),
+    in the process that starts the workers (a worker that cannot build its detector is restarted
+    forever); a one-line ``ValueError`` otherwise."""
+    from vpenv.grasp.resolve import classifier_image_params, resolve_classifier
+    from vpenv.robot import PANDA_HAND
+
+    try:
+        classifier_image_params(resolve_classifier(config.classifier), PANDA_HAND)
+    except ValueError as exc:
+        raise ValueError(f"--classifier: {exc}") from exc
 
 
 def run_clutter_command(args: argparse.Namespace) -> int:
@@ -208,6 +229,9 @@ def run_clutter_command(args: argparse.Namespace) -> int:
             )
             for p in presets
         }
+        if args.classifier is not None:
+            configs = {p: dataclasses.replace(c, classifier=args.classifier) for p, c in configs.items()}
+            check_clutter_classifier(next(iter(configs.values())))
         pool = pool_summary(next(iter(configs.values())))  # the same for every preset
     except ValueError as exc:
         return fail(str(exc))
@@ -220,6 +244,7 @@ def run_clutter_command(args: argparse.Namespace) -> int:
         + (f" --layout {args.layout}" if args.layout else "")
         + (f" --noise {args.noise}" if args.noise != "none" else "")
         + (f" --detector {shlex.quote(args.detector)}" if args.detector != "gpd" else "")
+        + (f" --classifier {shlex.quote(args.classifier)}" if args.classifier is not None else "")
         + (f" --engine {args.engine}" if args.engine != "local" else "")
         + (f" --address {shlex.quote(args.address)}" if args.address else "")
     )

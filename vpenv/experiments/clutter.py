@@ -126,8 +126,12 @@ def _dumps(value: Any) -> str:
 
 
 def _config_data(config: ClutterConfig) -> dict[str, Any]:
-    """``config`` as it reads back from JSON (tuples as lists)."""
-    return json.loads(_dumps(config.to_dict()))
+    """``config`` as it reads back from JSON (tuples as lists); the default classifier (``None``)
+    is left out, so records files written before the option existed resume."""
+    data = json.loads(_dumps(config.to_dict()))
+    if data.get("classifier", "") is None:
+        del data["classifier"]
+    return data
 
 
 def open_records(path: str | os.PathLike, config: ClutterConfig) -> dict[tuple[str, int], dict[str, Any]]:

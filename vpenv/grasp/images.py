@@ -37,6 +37,7 @@ from scipy.spatial import cKDTree
 
 from vpenv import numerics
 from vpenv.grasp.grasps import GraspSet
+from vpenv.grasp.hand import HandGeometry
 from vpenv.pointcloud import PointCloud
 
 #: Channel counts GPD supports here.
@@ -92,6 +93,23 @@ class ImageParams:
     def bounding_radius(self) -> float:
         """Radius of the sphere around the volume's centre that contains the whole volume."""
         return math.sqrt((self.depth / 2) ** 2 + (self.outer_diameter / 2) ** 2 + self.height**2)
+
+
+def hand_image_params(hand: HandGeometry, channels: int = 15, size: int = 60) -> ImageParams:
+    """The image volume sized to ``hand`` as GPD sizes it to its own: the closing region between
+    the open fingers (``inner_diameter`` along the closing direction, also the shadow length),
+    ``hand_depth`` along the approach and ``hand_height`` along the hand axis. For the default
+    :class:`HandGeometry` this is exactly ``ImageParams(channels=channels, size=size)`` (lengths
+    are rounded to the nanometre, so 0.12 - 2 x 0.01 gives 0.10)."""
+    inner = round(float(hand.inner_diameter), 9)
+    return ImageParams(
+        outer_diameter=inner,
+        depth=round(float(hand.hand_depth), 9),
+        height=round(float(hand.hand_height), 9),
+        size=size,
+        channels=channels,
+        shadow_length=inner,
+    )
 
 
 def select_channels(images: NDArray, channels: int) -> NDArray:

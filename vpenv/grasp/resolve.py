@@ -143,7 +143,42 @@ def gpd_detector(settings: DetectorSettings):
     classifier = resolve_classifier(
         settings.classifier, settings.precision, settings.device, settings.channels, settings.torch_threads
     )
-    return GraspDetector(settings.sampler(), classifier, table_height=settings.table_height)
+    images = classifier_image_params(classifier, settings.hand)
+    return GraspDetector(settings.sampler(), classifier, images, table_height=settings.table_height)
+
+
+def classifier_image_params(classifier, hand: HandGeometry):
+    """The grasp images ``classifier`` was trained on (:class:`~vpenv.grasp.images.ImageParams`),
+    after checking that it was trained for ``hand``.
+
+    Weights trained by ``vpenv detector train`` record their hand (``meta["hand"]``, its name;
+    ``meta["hand_geometry"]``) and image volume (``meta["image_volume"]``): they image with that
+    volume and refuse another hand. Weights that record none (the shipped ones, trained on the
+    GPD hand's candidates, see their card) image with GPD's volume whatever the hand.
+
+    Raises:
+        ValueError: the weights were trained for another hand, or their hand record is bad.
+    """
+    from vpenv.grasp.images import ImageParams
+
+    meta = getattr(classifier, "meta", None) or {}
+    shape = {"channels": classifier.channels, "size": classifier.image_size}
+    geometry = meta.get("hand_geometry")
+    if geometry is None:
+        return ImageParams(**shape)
+    name = meta.get("hand", "recorded")
+    try:
+        trained = HandGeometry(**geometry)
+        volume = ImageParams(**{**dict(meta.get("image_volume") or {}), **shape})
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"classifier weights with a bad hand record ({exc})") from exc
+    if trained != hand:
+        raise ValueError(
+            f"classifier weights trained for the {name} hand {trained.to_dict()} cannot score candidates of "
+            f"the hand {hand.to_dict()}: build the detector with the weights' hand (DetectorSettings(hand=...)) "
+            "or use weights trained for this one"
+        )
+    return volume
 
 
 def load_factory(spec: str):

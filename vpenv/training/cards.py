@@ -128,6 +128,12 @@ def _part_objects(part: dict) -> str:
     )
 
 
+def _card_hand(card: dict) -> str | None:
+    """The hand the card's variants were trained for (``None``: not recorded, older cards)."""
+    hands = {v.get("hand") for v in card.get("variants", {}).values()} - {None}
+    return ", ".join(sorted(hands)) or None
+
+
 def render_card(card: dict) -> str:
     """The Markdown card for the shipped classifiers (from the JSON card)."""
     summary = card.get("dataset", {}).get("summary", {})
@@ -157,6 +163,11 @@ def render_card(card: dict) -> str:
         f"- Every view: {gen.get('width')}x{gen.get('height')} depth, noise `{gen.get('noise')}`, "
         f"{gen.get('num_samples')} samples in a {gen.get('roi_radius')} m ball, labels from the mesh ground truth; "
         "train split objects for training, test split objects held out.",
+        *(
+            [f"- Hand: `{hand}` (candidates searched, imaged and labelled for it; the weights record it)"]
+            if (hand := _card_hand(card))
+            else []
+        ),
     ]
     for split in ("train", "test"):
         s = summary.get(split, {})

@@ -13,6 +13,10 @@
   ``patience`` epochs without improvement.
 * Test metrics come from the examples of the test objects (never seen in training), for each
   channel variant, always computed with the weights as stored on disk.
+* The weights record the hand their data were generated for (:func:`weights_hand_meta`:
+  ``meta["hand"]``, ``meta["hand_geometry"]``, ``meta["image_volume"]``), so a detector built
+  with another hand refuses them (:func:`vpenv.grasp.resolve.classifier_image_params`) and one
+  built with theirs images with their volume.
 """
 
 from __future__ import annotations
@@ -29,7 +33,7 @@ from scipy.stats import rankdata
 
 from vpenv.grasp.classifier import GraspClassifier, LeNet
 from vpenv.grasp.images import CHANNEL_INDEX, MIRROR_INEXACT_CHANNELS, mirror_grasp_images
-from vpenv.training.dataset import SPLIT_CODES
+from vpenv.training.dataset import SPLIT_CODES, dataset_hand, hand_geometry
 
 
 @dataclass(frozen=True)
@@ -55,6 +59,27 @@ class TrainConfig:
             raise ValueError(f"val_fraction must be in (0, 1), got {self.val_fraction}")
         if not self.lr > 0:
             raise ValueError(f"lr must be positive, got {self.lr}")
+
+
+def weights_hand_meta(hand: str) -> dict[str, Any]:
+    """What a weights file records of the hand ``hand`` (a :data:`~vpenv.training.dataset.HANDS`
+    name) its training data were made for: the name, the geometry and the image volume sized to
+    it (:func:`~vpenv.grasp.images.hand_image_params`)."""
+    from vpenv.grasp.images import hand_image_params
+
+    geometry = hand_geometry(hand)
+    volume = hand_image_params(geometry)
+    return {
+        "hand": hand,
+        "hand_geometry": geometry.to_dict(),
+        "image_volume": {k: getattr(volume, k) for k in ("outer_diameter", "depth", "height", "shadow_length")},
+    }
+
+
+def training_hand(data: dict[str, Any]) -> str | None:
+    """The hand of ``data`` (:func:`~vpenv.training.dataset.dataset_hand`), ``None`` for arrays
+    without generation info (synthetic data)."""
+    return dataset_hand(data) if "config" in data else None
 
 
 def split_objects(data: dict[str, NDArray], val_fraction: float, seed: int) -> tuple[NDArray, NDArray, NDArray]:
@@ -148,6 +173,8 @@ def train_classifier(
     if channels not in CHANNEL_INDEX:
         raise ValueError(f"channels must be one of {tuple(CHANNEL_INDEX)}, got {channels}")
     from tqdm.auto import tqdm
+
+    hand = training_hand(data)  # before any work: a dataset of mixed hands is refused
 
     torch.set_num_threads(config.threads)
     torch.manual_seed(config.seed)
@@ -250,11 +277,13 @@ def train_classifier(
         "train_seconds": time.perf_counter() - t_start,
         "config": asdict(config),
         "history": history,
+        "hand": hand,
     }
     classifier.meta = {
         "channels": channels,
         "seed": config.seed,
         "best_epoch": best_epoch,
         "train_examples": int(len(train_idx)),
+        **(weights_hand_meta(hand) if hand is not None else {}),
     }
     return classifier, info

@@ -16,6 +16,14 @@ For each object (one PyBullet scene per object) and each of its views:
 5. keep at most ``max_per_class`` positives and as many negatives per view (random), and
    compute their 15-channel grasp images (the 12 and 3 channel variants are slices).
 
+``hand="gpd"`` (default) searches, images and labels candidates of the GPD hand
+(:class:`~vpenv.grasp.hand.HandGeometry` defaults); ``hand="panda"`` those of the Panda gripper
+(:data:`~vpenv.robot.PANDA_HAND`), imaged with the volume sized to it
+(:func:`~vpenv.grasp.images.hand_image_params`). The hand is recorded in the dataset's info;
+datasets of different hands are never merged. ``scenes="piles"`` renders poured piles instead
+of isolated objects (:mod:`vpenv.training.pile_dataset`), in the same format plus the per-example
+``view_kind`` and ``scene_index`` (:data:`PILE_KEYS`).
+
 Objects are processed in parallel on an engine (:mod:`vpenv.execution`: local processes or
 Ray); each object's random stream is ``default_rng([seed, split_code, object_index])`` and the
 results come back in object order, so the data do not depend on the engine or the number of
@@ -53,6 +61,39 @@ ARRAY_KEYS = (
     "object_splits",  # (M,) str
     "config",  # () str: JSON of the GenerationConfig and the summary
 )
+#: Per-example arrays of pile data (``scenes="piles"``), optional in a dataset file: the view kind
+#: (1, 2, 3: the clutter strategy's views; 0 for an isolated object's view) and the pile's number
+#: (-1 for an isolated object's view; unique within a dataset, also after merging).
+PILE_KEYS = ("view_kind", "scene_index")
+#: Hands data can be generated for (``GenerationConfig.hand``).
+HANDS = ("gpd", "panda")
+#: Scene kinds (``GenerationConfig.scenes``).
+SCENES = ("isolated", "piles")
+#: What a dataset without a recorded hand was made with (data from before ``hand`` existed).
+LEGACY_HAND = "gpd"
+
+
+def clutter_pool_meshes() -> tuple[str, ...]:
+    """The names of the clutter experiment's pybullet meshes (:data:`vpenv.sim.pile.FITTING_POOL_MESHES`):
+    what ``exclude_objects`` leaves out to keep the experiment's objects unseen in training (its
+    procedural boxes and cylinders come from another generator seed, so they are never in data
+    made with seed 0)."""
+    from vpenv.sim.pile import FITTING_POOL_MESHES
+
+    return tuple(FITTING_POOL_MESHES)
+
+
+def hand_geometry(name: str):
+    """The :class:`~vpenv.grasp.hand.HandGeometry` of a hand name (:data:`HANDS`)."""
+    if name == "gpd":
+        from vpenv.grasp.hand import HandGeometry
+
+        return HandGeometry()
+    if name == "panda":
+        from vpenv.robot.grasp_execution import PANDA_HAND
+
+        return PANDA_HAND
+    raise ValueError(f"hand must be one of {', '.join(HANDS)}, got {name!r}")
 
 
 @dataclass(frozen=True)
@@ -81,8 +122,37 @@ class GenerationConfig:
     neighbourhood_angle_deg: float = NEIGHBOURHOOD_ANGLE_DEG
     target_samples: int = 60
     table_filter: bool = True  # drop hands reaching below the table top, as the env's detector does
+    hand: str = "gpd"  # "gpd": HandGeometry() defaults; "panda": PANDA_HAND (search, images, labels)
+    scenes: str = "isolated"  # "isolated": one object per scene; "piles": poured piles (pile_dataset)
+    piles: int = 20  # piles of training objects (scenes="piles")
+    test_piles: int | None = None  # piles of test objects (None: as many as piles)
+    pile_objects: int = 10  # objects poured per pile
+    fit_width: float = 0.07  # a pile's objects have a middle extent at most this (the clutter pool's rule)
+    view_kinds: tuple[int, ...] = (1, 2, 3)  # the clutter strategy's views rendered per pile
+    views_per_kind: int = 2  # views of each kind per pile
+    context_radius: float = 0.20  # the cloud the hand search sees around the ROI (the clutter steps')
+    exclude_objects: tuple[str, ...] = ()  # object names left out of every set (e.g. the clutter pool's meshes)
 
     def __post_init__(self) -> None:
+        object.__setattr__(self, "view_kinds", tuple(int(k) for k in self.view_kinds))
+        object.__setattr__(self, "exclude_objects", tuple(str(n) for n in self.exclude_objects))
+        if self.hand not in HANDS:
+            raise ValueError(f"hand must be one of {', '.join(HANDS)}, got {self.hand!r}")
+        if self.scenes not in SCENES:
+            raise ValueError(f"scenes must be one of {', '.join(SCENES)}, got {self.scenes!r}")
+        if not self.view_kinds or any(k not in (1, 2, 3) for k in self.view_kinds):
+            raise ValueError(f"view_kinds must be a non-empty list of 1, 2, 3, got {list(self.view_kinds)}")
+        for name in ("piles", "pile_objects", "views_per_kind"):
+            least = 0 if name == "piles" else 1
+            value = getattr(self, name)
+            if isinstance(value, bool) or int(value) != value or value < least:
+                raise ValueError(f"{name} must be an integer >= {least}, got {value!r}")
+        if self.test_piles is not None and (int(self.test_piles) != self.test_piles or self.test_piles < 0):
+            raise ValueError(f"test_piles must be an integer >= 0 or None, got {self.test_piles!r}")
+        if not (0 < self.fit_width <= 1.0):
+            raise ValueError(f"fit_width must be in (0, 1] m, got {self.fit_width!r}")
+        if not self.context_radius >= self.roi_radius:
+            raise ValueError("context_radius must be at least roi_radius")
         if self.views_per_object < 1:
             raise ValueError(f"views_per_object must be >= 1, got {self.views_per_object}")
         if self.test_views_per_object is not None and self.test_views_per_object < 0:
@@ -103,14 +173,25 @@ class GenerationConfig:
             return self.test_views_per_object
         return self.views_per_object
 
+    def piles_for(self, split: str) -> int:
+        """Piles of ``split``'s objects (``scenes="piles"``)."""
+        if split == "test" and self.test_piles is not None:
+            return int(self.test_piles)
+        return int(self.piles)
+
+    def hand_geometry(self):
+        """The :class:`~vpenv.grasp.hand.HandGeometry` of :attr:`hand`."""
+        return hand_geometry(self.hand)
+
 
 def select_objects(config: GenerationConfig, split: str) -> list:
     """The objects of ``split`` for ``config.objects``; at most ``max_per_set`` of each set."""
     from vpenv.objects import load_object_set
 
     chosen = []
+    excluded = set(config.exclude_objects)
     for part_index, part in enumerate(p.strip() for p in config.objects.split(",") if p.strip()):
-        models = load_object_set(part, split=split, seed=config.seed)
+        models = [m for m in load_object_set(part, split=split, seed=config.seed) if m.name not in excluded]
         if config.max_per_set is not None and len(models) > config.max_per_set:
             rng = np.random.default_rng([config.seed, SPLIT_CODES[split], 1000 + part_index])
             keep = np.sort(rng.choice(len(models), size=config.max_per_set, replace=False))
@@ -147,8 +228,7 @@ def generate_object(task: tuple[int, int, str, GenerationConfig]) -> dict[str, N
     from vpenv.geometry import grasp_centre
     from vpenv.grasp.detector import GraspDetector
     from vpenv.grasp.ground_truth import MeshGroundTruth
-    from vpenv.grasp.hand import HandGeometry
-    from vpenv.grasp.images import ImageParams, grasp_images
+    from vpenv.grasp.images import grasp_images, hand_image_params
     from vpenv.grasp.sampler import CandidateSampler, SamplerParams
     from vpenv.grasp.targets import sample_true_target
     from vpenv.perception import Neighbourhood, PerceptionConfig, ViewEvaluator
@@ -158,13 +238,13 @@ def generate_object(task: tuple[int, int, str, GenerationConfig]) -> dict[str, N
     model = _cached_objects(config, split)[position]
     view_seed = config.seed if config.view_seed is None else config.view_seed
     rng = np.random.default_rng([view_seed, SPLIT_CODES[split], object_index])
-    hand = HandGeometry()
+    hand = config.hand_geometry()
     sampler = CandidateSampler(hand, SamplerParams(num_samples=config.num_samples))
     # The env's detector without a classifier: the same crop, sample draw, hand search and
     # table filter; images are computed below for the balanced subset only.
     detector = GraspDetector(sampler, None, table_height=0.0 if config.table_filter else None)
     target_sampler = CandidateSampler(hand, SamplerParams(num_samples=config.target_samples))
-    params = ImageParams(size=config.image_size, channels=15)
+    params = hand_image_params(hand, channels=15, size=config.image_size)
     near = Neighbourhood(config.neighbourhood_distance, config.neighbourhood_angle_deg)
     perception = PerceptionConfig((config.width, config.height), config.noise, config.roi_radius, near)
     evaluator = ViewEvaluator(perception, detector=detector)
@@ -254,8 +334,13 @@ def generate_dataset(
     """Generate all views of all objects of ``splits``; returns the arrays of :data:`ARRAY_KEYS`.
 
     The objects run on ``engine`` (:mod:`vpenv.execution`; default: local, ``workers``
-    processes), one object per task (its views take seconds).
+    processes), one object per task (its views take seconds). With ``config.scenes == "piles"``
+    the work items are piles (:func:`vpenv.training.pile_dataset.generate_pile_dataset`).
     """
+    if config.scenes == "piles":
+        from vpenv.training.pile_dataset import generate_pile_dataset
+
+        return generate_pile_dataset(config, workers=workers, progress=progress, splits=splits, engine=engine)
     from tqdm.auto import tqdm
 
     tasks, names, categories, object_splits = [], [], [], []
@@ -324,6 +409,11 @@ def summarise(data: dict[str, NDArray]) -> dict[str, Any]:
             "views_with_examples": int(views),
             **_counts(data["labels"][mask]),
         }
+        if "view_kind" in data:
+            kinds = np.asarray(data["view_kind"])[mask]
+            scenes = np.asarray(data["scene_index"])[mask]
+            out[split]["piles_with_examples"] = int(len(np.unique(scenes[scenes >= 0])))
+            out[split]["examples_by_view_kind"] = {str(int(k)): int(np.sum(kinds == k)) for k in np.unique(kinds)}
     return out
 
 
@@ -332,7 +422,7 @@ def save_dataset(path: str | os.PathLike, data: dict[str, NDArray]) -> Path:
     missing = [k for k in ARRAY_KEYS if k not in data]
     if missing:
         raise ValueError(f"dataset is missing arrays {missing}")
-    return save_npz(path, {k: data[k] for k in ARRAY_KEYS})
+    return save_npz(path, {k: data[k] for k in (*ARRAY_KEYS, *PILE_KEYS) if k in data})
 
 
 def load_dataset(path: str | os.PathLike, images: bool = True) -> dict[str, NDArray]:
@@ -360,7 +450,7 @@ def load_dataset(path: str | os.PathLike, images: bool = True) -> dict[str, NDAr
     if len(shape) != 4 or shape[1] != 15 or dtype != np.uint8:
         raise ValueError(f"{path}: images must be (N, 15, S, S) uint8, got {shape} {dtype}")
     n = shape[0]
-    for key in ("labels", "object_index", "view_index", "split", "widths"):
+    for key in ("labels", "object_index", "view_index", "split", "widths", *(k for k in PILE_KEYS if k in data)):
         if len(data[key]) != n:
             raise ValueError(f"{path}: {key} has {len(data[key])} entries for {n} images")
     data["labels"] = data["labels"].astype(bool)
@@ -397,6 +487,29 @@ def split_indices(data: dict[str, NDArray], split: str) -> NDArray[np.int64]:
 def dataset_info(data: dict[str, NDArray]) -> dict[str, Any]:
     """The JSON stored in ``config`` (generation settings and summary)."""
     return json.loads(str(data["config"]))
+
+
+def dataset_hand(data: dict[str, Any]) -> str:
+    """The hand a dataset was generated for (:data:`HANDS`; :data:`LEGACY_HAND` when its info
+    records none, as data made before the option).
+
+    Raises:
+        ValueError: a merged dataset whose parts record different hands.
+    """
+    hands = {_info_hand(info) for info in _leaf_infos(dataset_info(data))}
+    if len(hands) > 1:
+        raise ValueError(f"the dataset mixes hands ({', '.join(sorted(hands))})")
+    return hands.pop() if hands else LEGACY_HAND
+
+
+def _info_hand(info: dict[str, Any]) -> str:
+    return str((info.get("generation") or {}).get("hand") or LEGACY_HAND)
+
+
+def _leaf_infos(info: dict[str, Any]) -> list[dict[str, Any]]:
+    """The generation runs behind an info (merges of merges flattened)."""
+    parts = info.get("parts")
+    return [leaf for part in parts for leaf in _leaf_infos(part)] if parts else [info]
 
 
 def set_dataset_info(data: dict[str, Any], info: dict[str, Any]) -> None:
@@ -461,6 +574,12 @@ def merge_datasets(parts: list[dict[str, NDArray]]) -> dict[str, NDArray]:
     seeds = {(dataset_info(p).get("generation") or {}).get("seed") for p in parts}
     if len(seeds) > 1:
         raise ValueError(f"datasets to merge must share the object-set seed (got seeds {sorted(map(str, seeds))})")
+    hands = [dataset_hand(p) for p in parts]
+    if len(set(hands)) > 1:
+        raise ValueError(
+            f"datasets to merge must be of one hand (got {', '.join(sorted(set(hands)))}): "
+            "a classifier scores the candidates of the hand it was trained on"
+        )
     names: list[str] = []
     categories: list[str] = []
     splits: list[str] = []
@@ -491,6 +610,8 @@ def merge_datasets(parts: list[dict[str, NDArray]]) -> dict[str, NDArray]:
     # View numbers are per part; offset them so (object, view) stays unique after merging.
     offsets = np.cumsum([0] + [int(p["view_index"].max()) + 1 if len(p["view_index"]) else 0 for p in parts[:-1]])
     merged["view_index"] = np.concatenate([p["view_index"] + off for p, off in zip(parts, offsets)]).astype(np.int32)
+    if any(k in p for p in parts for k in PILE_KEYS):
+        merged.update(_merged_pile_keys(parts))
     merged["object_names"] = np.asarray(names)
     merged["object_categories"] = np.asarray(categories)
     merged["object_splits"] = np.asarray(splits)
@@ -498,3 +619,16 @@ def merge_datasets(parts: list[dict[str, NDArray]]) -> dict[str, NDArray]:
     summary = summarise(merged)
     set_dataset_info(merged, {"parts": infos, "summary": summary, "generation": infos[0].get("generation")})
     return merged
+
+
+def _merged_pile_keys(parts: list[dict[str, Any]]) -> dict[str, NDArray]:
+    """:data:`PILE_KEYS` of the merged parts: an isolated part's examples get view kind 0 and
+    pile -1; pile numbers are offset per part so that they stay unique."""
+    kinds, scenes, offset = [], [], 0
+    for part in parts:
+        n = len(part["labels"])
+        kinds.append(np.asarray(part.get("view_kind", np.zeros(n, np.int8)), dtype=np.int8))
+        scene = np.asarray(part.get("scene_index", np.full(n, -1, np.int32)), dtype=np.int32)
+        scenes.append(np.where(scene >= 0, scene + offset, -1).astype(np.int32))
+        offset += int(scene.max()) + 1 if n and scene.max() >= 0 else 0
+    return {"view_kind": np.concatenate(kinds), "scene_index": np.concatenate(scenes)}
