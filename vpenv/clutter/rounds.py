@@ -1,8 +1,9 @@
 """Clutter-clearing rounds (paper Sec. VI): pour a pile, grasp until it is cleared or stuck.
 
-:class:`ClutterConfig` holds everything a round depends on; :class:`ClutterSession` builds what
-is shared by the rounds of one process (the two view evaluators with the Panda hand, the box
-map, the pile's object pool) and :meth:`ClutterSession.run_round` plays one round:
+:class:`ClutterConfig` holds everything a round depends on (the robot too: ``"panda"`` or
+``"floating"``); :class:`ClutterSession` builds what is shared by the rounds of one process (the
+two view evaluators with the robot's hand, the box map, the pile's object pool) and
+:meth:`ClutterSession.run_round` plays one round:
 
 * the pile: ``num_objects`` of the ``pool_size`` pool, poured with the round's seed
   (``SeedSequence([seed, round]).generate_state(1)[0]``), the same for every strategy;
@@ -38,7 +39,7 @@ from vpenv.clutter.world import ClutterWorld, round_errors
 from vpenv.grasp.resolve import DetectorSettings
 from vpenv.perception.config import PerceptionConfig
 from vpenv.perception.evaluator import ViewEvaluator
-from vpenv.robot import ERROR_PRESETS, PANDA_HAND
+from vpenv.robot import ERROR_PRESETS, robot_hand
 from vpenv.sim.pile import LAYOUTS, PileParams, fitting_pool, pile_pool
 
 
@@ -53,16 +54,20 @@ class ClutterConfig:
             training object of the shipped classifier); ``"default"``: the pile's default mix
             (10 boxes, 10 cylinders, 5 pybullet meshes of ``split``, boxes up to 12 cm wide);
             else an object-set spec of ``split``.
-        fit_width: the widest middle extent of the fitting pool (m; the Panda opens to 0.08).
+        fit_width: the widest middle extent of the fitting pool (m; at most the hand's opening,
+            the Panda's 0.08).
         error: the kinematic/calibration error preset (:data:`vpenv.robot.ERROR_PRESETS`).
         noise: the wrist camera's depth noise model.
-        detector: the detector's name (built with the Panda hand).
+        detector: the detector's name (built with the robot's hand).
         seed: seeds the piles, errors and attempts.
         max_attempts: grasps per round at most (``None``: ``3 * num_objects``).
         max_same_failures, max_empty: the stop rules.
         strategy: :class:`StrategyParams`.
         max_failures_in_row: end a round after this many failed grasps in a row (any type, any
             object; ``None``: no such rule). The VGN/GIGA clutter-removal protocol uses 2.
+        robot: ``"panda"`` (the arm beside the table), ``"floating"`` (the floating Panda hand:
+            every view and grasp above the table reachable, the VGN/GIGA setting) or
+            ``"module:factory"`` (:func:`vpenv.robot.make_robot`).
         classifier: the ``gpd`` detector's weights: a weights file or a shipped name
             (:func:`vpenv.grasp.resolve.resolve_classifier`); ``None`` (default): the shipped
             default. Weights that record their hand must be the robot's hand's.
@@ -83,6 +88,7 @@ class ClutterConfig:
     max_empty: int = 3
     strategy: StrategyParams = field(default_factory=StrategyParams)
     max_failures_in_row: int | None = None
+    robot: str = "panda"
     classifier: str | None = None
 
     def __post_init__(self) -> None:
@@ -94,8 +100,11 @@ class ClutterConfig:
             value = getattr(self, name)
             if isinstance(value, bool) or int(value) != value or value < 1:
                 raise ValueError(f"{name} must be a positive integer, got {value!r}")
-        if not (np.isfinite(self.fit_width) and 0 < self.fit_width <= PANDA_HAND.max_aperture):
-            raise ValueError(f"fit_width must be in (0, {PANDA_HAND.max_aperture}] m, got {self.fit_width!r}")
+        if not isinstance(self.robot, str):
+            raise ValueError(f"robot must be a robot's name or 'module:factory', got {self.robot!r}")
+        opening = robot_hand(self.robot).max_aperture  # ValueError for an unknown robot
+        if not (np.isfinite(self.fit_width) and 0 < self.fit_width <= opening):
+            raise ValueError(f"fit_width must be in (0, {opening}] m, got {self.fit_width!r}")
         if self.num_objects > self.pool_size:
             raise ValueError(f"a pile of {self.num_objects} objects needs a pool of at least that many")
         if self.max_attempts is not None and (int(self.max_attempts) != self.max_attempts or self.max_attempts < 1):
@@ -129,7 +138,7 @@ def make_pool(config: ClutterConfig) -> list:
 
 def _evaluator(config: ClutterConfig, samples: int) -> ViewEvaluator:
     settings = DetectorSettings(
-        name=config.detector, num_samples=samples, hand=PANDA_HAND, classifier=config.classifier
+        name=config.detector, num_samples=samples, hand=robot_hand(config.robot), classifier=config.classifier
     )
     return ViewEvaluator(PerceptionConfig(noise=config.noise, roi_radius=config.strategy.roi_radius, detector=settings))
 
@@ -160,7 +169,7 @@ class ClutterSession:
         """Round ``round_index``'s world, its pile poured (the caller closes it)."""
         c = self.config
         world = ClutterWorld(
-            self.pool, self.pile_params, round_errors(c.error, c.seed, round_index), self.runner.near.camera
+            self.pool, self.pile_params, round_errors(c.error, c.seed, round_index), self.runner.near.camera, c.robot
         )
         try:
             world.pour(c.pile_seed(round_index))

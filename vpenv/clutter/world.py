@@ -1,8 +1,10 @@
-"""The clutter world: a pile on the table, the Panda with its wrist camera, the error model.
+"""The clutter world: a pile on the table, the robot with its wrist camera, the error model.
 
 One :class:`ClutterWorld` is one round's world (docs/DESIGN.md section 11): a fresh
-:class:`~vpenv.sim.Scene` with the table, a :class:`~vpenv.robot.PandaArm` at the table's -x edge,
-its :class:`~vpenv.robot.Reachability` and :class:`~vpenv.robot.GraspExecutor`, a
+:class:`~vpenv.sim.Scene` with the table, a robot (:class:`~vpenv.robot.Robot`: by default the
+:class:`~vpenv.robot.PandaArm` at the table's -x edge; ``robot="floating"`` the floating Panda
+hand, :class:`~vpenv.robot.FloatingHand`), its :class:`~vpenv.robot.Reachability` and
+:class:`~vpenv.robot.GraspExecutor`, a
 :class:`~vpenv.sim.pile.Pile` poured from the round's seed, and the round's
 :class:`~vpenv.robot.RoundErrors`. It does what a robot does, with what a real robot cannot:
 
@@ -17,7 +19,10 @@ its :class:`~vpenv.robot.Reachability` and :class:`~vpenv.robot.GraspExecutor`, 
   the failure is then attributed exactly
   (:func:`attribute_failure`), and the pile is updated (a lifted object is removed, a failed
   trial leaves the objects where physics put them, then the pile settles again).
-* :meth:`ground_truth`: the clutter mesh labels of the pile as it is now (the Panda hand).
+* :meth:`ground_truth`: the clutter mesh labels of the pile as it is now (the robot's hand).
+
+Nothing here names a robot: the world asks its robot for the kinematics, the hand geometry and
+the camera mount, and hands it to the reachability queries and the executor.
 """
 
 from __future__ import annotations
@@ -34,7 +39,8 @@ from vpenv.grasp.clutter_truth import NO_OBJECT, SEVERAL_OBJECTS, ClutterGroundT
 from vpenv.grasp.grasps import GraspSet
 from vpenv.perception.cloud import scene_cloud
 from vpenv.pointcloud import PointCloud
-from vpenv.robot import PANDA_HAND, ErrorModel, GraspExecutor, GraspOutcome, PandaArm, Reachability, RoundErrors
+from vpenv.robot import ErrorModel, GraspExecutor, GraspOutcome, Reachability, Robot, RoundErrors, make_robot
+from vpenv.robot.protocol import RobotFactory
 from vpenv.sim import Scene
 from vpenv.sim.pile import Pile, PileParams
 
@@ -55,7 +61,7 @@ class View:
     """One wrist-camera view: where the arm stood and what perception made of it.
 
     Attributes:
-        joints: ``(7,)`` commanded arm joints.
+        joints: the robot's commanded joint vector (the Panda's 7 joints, the floating hand's pose).
         believed: ``(4, 4)`` camera pose perception assumes (nominal kinematics).
         true: ``(4, 4)`` camera pose the image was rendered from.
         cloud: the object points in the believed world frame (table removed).
@@ -142,17 +148,29 @@ class ClutterWorld:
         pool: the pile's object pool (:func:`vpenv.sim.pile.pile_pool`).
         pile_params: :class:`PileParams` (objects per round, layout, ...).
         errors: the round's :class:`RoundErrors` (default none).
-        camera: the wrist camera (:class:`~vpenv.sim.DepthCamera`); the arm uses its intrinsics.
+        camera: the wrist camera (:class:`~vpenv.sim.DepthCamera`); the robot uses its intrinsics.
+        robot: the robot: ``"panda"`` (default), ``"floating"``, ``"module:factory"`` or a
+            factory (:func:`vpenv.robot.make_robot`), loaded into the world's scene.
+
+    Attributes:
+        arm: the :class:`~vpenv.robot.Robot` (also :attr:`robot`).
     """
 
-    def __init__(self, pool, pile_params: PileParams, errors: RoundErrors | None = None, camera=None) -> None:
+    def __init__(
+        self,
+        pool,
+        pile_params: PileParams,
+        errors: RoundErrors | None = None,
+        camera=None,
+        robot: str | RobotFactory = "panda",
+    ) -> None:
         from vpenv.sim import DepthCamera
 
         self.camera = DepthCamera() if camera is None else camera
         self.errors = RoundErrors.none() if errors is None else errors
         self.scene = Scene()
         try:
-            self.arm = PandaArm(self.scene, intrinsics=self.camera.intrinsics)
+            self.arm: Robot = make_robot(robot, self.scene, intrinsics=self.camera.intrinsics)
             self.arm.show(False)
             self.reach = Reachability(self.arm)
             self.pile = Pile(self.scene, pool, pile_params)
@@ -187,6 +205,11 @@ class ClutterWorld:
 
     # -- queries -------------------------------------------------------------------------------
     @property
+    def robot(self) -> Robot:
+        """The robot (the same as :attr:`arm`)."""
+        return self.arm
+
+    @property
     def objects(self):
         """The pile's objects still on the table."""
         return self.pile.objects
@@ -203,12 +226,12 @@ class ClutterWorld:
         return tuple(o.body_id for o in self.scene.objects)
 
     def ground_truth(self) -> ClutterGroundTruth:
-        """Clutter labels of the pile as it is now, for the Panda hand (cached per scene revision)."""
+        """Clutter labels of the pile as it is now, for the robot's hand (cached per scene revision)."""
         revision = self.scene.revision
         if self._truth is None or self._truth[0] != revision:
             objects = self.objects
             truth = ClutterGroundTruth.from_meshes(
-                [o.model.mesh for o in objects], [o.pose for o in objects], PANDA_HAND
+                [o.model.mesh for o in objects], [o.pose for o in objects], self.arm.hand
             )
             self._truth = (revision, truth)
         return self._truth[1]
@@ -242,7 +265,7 @@ class ClutterWorld:
         to grasp)."""
         pose = np.asarray(pose, dtype=np.float64).reshape(4, 4)
         params = BeliefParams() if params is None else params
-        if not sweep_clear(pose, points, PANDA_HAND, params):  # cheap: the cloud first
+        if not sweep_clear(pose, points, self.arm.hand, params):  # cheap: the cloud first
             return False
         ignore = self.obstacle_ids()
         if not self.reach.grasp(pose, ignore=ignore).reachable:  # cached and cheap: IK next
@@ -261,8 +284,8 @@ class ClutterWorld:
 
     # -- perception ----------------------------------------------------------------------------
     def look(self, joints: FloatArray, rng: np.random.Generator, centre=None, radius=None) -> View:
-        """The wrist camera's view with the arm at commanded ``joints`` (module docstring)."""
-        joints = np.asarray(joints, dtype=np.float64).reshape(7)
+        """The wrist camera's view with the robot at commanded ``joints`` (module docstring)."""
+        joints = np.asarray(joints, dtype=np.float64).reshape(self.arm.num_joints)
         believed = self.errors.believed_camera_pose(self.arm, joints)
         true = self.errors.true_camera_pose(self.arm, joints)
         # rendered at the true pose, placed at the believed one, with the camera's depth scale

@@ -38,7 +38,7 @@ CLUTTER_DESCRIPTION = (
     "report says how many fit the Panda's 8 cm opening. Several --error presets = an error sweep: one sub-folder per preset, plus sweep.png / "
     "sweep.md. --protocol vgn-pile / vgn-packed: the VGN/GIGA clutter-removal protocol (5 objects, fixed side "
     "view; strategies fixed and smart; stop after 2 failed grasps in a row or no detection), GSR and DR beside "
-    "GIGA's table."
+    "GIGA's table; with --robot floating (the Panda hand alone, every view reachable) as the peers ran it."
 )
 
 
@@ -151,6 +151,13 @@ def add_clutter_arguments(sub) -> None:
         help="the gpd detector's weights: a weights file (e.g. trained on Panda-hand data by `vpenv detector "
         "train`) or a shipped name (noise-augmented); default: the shipped default weights",
     )
+    cl.add_argument(
+        "--robot",
+        default="panda",
+        choices=["panda", "floating"],
+        help="the robot: panda (the arm beside the table, default) or floating (the Panda hand alone, "
+        "every view reachable: the VGN/GIGA setting; the error model's joint offsets do not apply)",
+    )
     cl.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
@@ -226,6 +233,7 @@ def run_clutter_command(args: argparse.Namespace) -> int:
                 detector=args.detector,
                 objects=args.object_set,
                 split=split,
+                robot=args.robot,
             )
             for p in presets
         }
@@ -245,6 +253,7 @@ def run_clutter_command(args: argparse.Namespace) -> int:
         + (f" --noise {args.noise}" if args.noise != "none" else "")
         + (f" --detector {shlex.quote(args.detector)}" if args.detector != "gpd" else "")
         + (f" --classifier {shlex.quote(args.classifier)}" if args.classifier is not None else "")
+        + (f" --robot {args.robot}" if args.robot != "panda" else "")
         + (f" --engine {args.engine}" if args.engine != "local" else "")
         + (f" --address {shlex.quote(args.address)}" if args.address else "")
     )

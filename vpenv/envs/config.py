@@ -14,6 +14,7 @@ from vpenv.grasp.protocol import check_detector
 from vpenv.grasp.resolve import DetectorSettings
 from vpenv.noise_names import NOISE_MODELS
 from vpenv.perception.config import Neighbourhood, PerceptionConfig, parse_image_size
+from vpenv.robot.protocol import ROBOTS as ROBOT_NAMES
 
 TARGET_MODES = ("ground_truth", "first_view")
 #: How a ground-truth target is found (:mod:`vpenv.envs.targets`).
@@ -21,8 +22,8 @@ TARGET_SEARCHES = ("pool", "per_reset")
 ACTION_TYPES = ("discrete", "continuous")
 SPLITS = ("train", "test", "all")
 RENDER_MODES = ("rgb_array", "human")
-#: Arms that can carry the wrist camera (``robot=``; :mod:`vpenv.envs.robot_views`).
-ROBOTS = ("panda",)
+#: Robots that can carry the wrist camera (``robot=``; :mod:`vpenv.envs.robot_views`).
+ROBOTS = ROBOT_NAMES
 
 
 def _positive_int(name: str, value: Any) -> int:
@@ -87,9 +88,11 @@ class ViewpointGraspConfig:
         detector: ``"gpd"`` (the CNN detector, default), ``"antipodal"`` (no CNN) or
             ``"module:factory"`` (your own; :mod:`vpenv.grasp.protocol`), or a detector object
             (then the env cannot be rebuilt in another process from its name).
-        robot: ``None`` (a free-flying camera) or ``"panda"``: the wrist camera rides a Franka
-            Panda beside the table, and the views its IK cannot reach are masked
-            (:mod:`vpenv.envs.robot_views`; discrete actions only).
+        robot: ``None`` (a free-flying camera), ``"panda"``: the wrist camera rides a Franka
+            Panda beside the table, and the views its IK cannot reach are masked, or
+            ``"floating"``: it rides the floating Panda hand, which reaches every view whose hand
+            touches neither the table nor the object (:mod:`vpenv.envs.robot_views`; discrete
+            actions only).
     """
 
     object_set: str = "boxes"

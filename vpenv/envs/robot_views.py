@@ -1,7 +1,10 @@
 """``ViewpointGrasp-v0(robot="panda")``: the wrist camera rides a Franka Panda beside the table.
 
 The arm (:class:`vpenv.robot.PandaArm`, base at the table's -x edge) is loaded into the env's
-scene at construction and stays there. At every reset, after the object is placed and the target
+scene at construction and stays there. ``robot="floating"`` puts the camera on the floating Panda
+hand instead (:class:`vpenv.robot.FloatingHand`: no arm, the VGN/GIGA setting), which reaches
+every view where the hand touches neither the table nor the object; the rules below are the same
+for any :class:`vpenv.robot.Robot`, with the floating hand's reachability. At every reset, after the object is placed and the target
 chosen, each candidate view that passes the height rule is asked of
 :class:`vpenv.robot.Reachability`: can the wrist camera stand at that view's position looking at
 the target centre, for one of :data:`ROLLS` turns about the optical axis (a turn changes the
@@ -34,7 +37,7 @@ from collections.abc import Iterator
 import numpy as np
 from numpy.typing import NDArray
 
-from vpenv.robot import PandaArm, Reach, Reachability
+from vpenv.robot import ROBOTS, Reach, Reachability, make_robot
 
 #: Turns about the optical axis tried per view (multiples of 90 degrees).
 ROLLS = 4
@@ -43,12 +46,13 @@ ARM_OBSERVER = {"position": (0.8, -0.9, 0.85), "target": (-0.12, 0.0, 0.25), "fo
 
 
 class WristArm:
-    """The arm in the env's scene, its reachability queries and its pose in pictures."""
+    """The robot in the env's scene (``name``: one of :data:`vpenv.robot.ROBOTS`), its
+    reachability queries and its pose in pictures."""
 
     def __init__(self, scene, name: str = "panda") -> None:
-        if name != "panda":
-            raise ValueError(f"unknown robot {name!r}; choose 'panda'")
-        self.arm = PandaArm(scene)
+        if name not in ROBOTS:
+            raise ValueError(f"unknown robot {name!r}; choose from {ROBOTS}")
+        self.arm = make_robot(name, scene)
         self.arm.show(False)
         self.reach = Reachability(self.arm)
 

@@ -139,10 +139,12 @@ def protocol_config(
     detector: str = "gpd",
     objects: str | None = None,
     split: str = "test",
+    robot: str = "panda",
 ) -> ClutterConfig:
     """The :class:`ClutterConfig` of protocol ``name`` (``num_objects`` / ``layout`` ``None``:
     the protocol's; a VGN protocol refuses another layout than its own). ``objects`` / ``split``:
-    :attr:`ClutterConfig.objects` (``None``: the fitting pool) and its split."""
+    :attr:`ClutterConfig.objects` (``None``: the fitting pool) and its split; ``robot``:
+    :attr:`ClutterConfig.robot` (``"floating"`` with a VGN protocol: the peers' floating hand)."""
     p = protocol(name)
     if p.layout is not None and layout is not None and layout != p.layout:
         raise ValueError(f"protocol {name} uses the {p.layout} layout, not {layout!r}")
@@ -159,6 +161,7 @@ def protocol_config(
         max_empty=p.max_empty,
         max_failures_in_row=p.max_failures_in_row,
         strategy=StrategyParams(first_view=p.first_view),
+        robot=robot,
     )
 
 

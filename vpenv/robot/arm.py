@@ -41,7 +41,9 @@ from scipy.spatial.transform import Rotation
 
 from vpenv import numerics
 from vpenv.geometry import invert_pose, make_pose
+from vpenv.grasp.hand import HandGeometry
 from vpenv.sim.intrinsics import CameraIntrinsics
+from vpenv.sim.physics_constants import FINGER_FORCE, FINGER_SPEED
 from vpenv.sim.quiet import pybullet
 from vpenv.sim.scene import Scene
 
@@ -83,6 +85,26 @@ HAND_TO_TCP = make_pose(np.eye(3), [0.0, 0.0, TCP_Z])
 CAMERA_MOUNT = make_pose(
     np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]]),  # columns: camera x, y, z in hand axes
     [0.065, 0.0, 0.03],
+)
+#: The arm joints' effort limits (N m), from the URDF: the trial's position control uses them.
+ARM_EFFORT = (87.0, 87.0, 87.0, 87.0, 12.0, 12.0, 12.0)
+#: The default position gain of the trial's joint control.
+POSITION_GAIN = 0.3
+
+#: The Panda gripper as a vpenv hand: the pads open to 0.08 m; fingers 0.046 m long beyond the
+#: palm face (tips at 0.1122 m, palm face at 0.0659 m along ``panda_hand`` z), 0.026 m thick along
+#: the closing direction at their base (the finger hull's thickness; 0.014 m at the tip) and
+#: 0.021 m wide along the hand axis (half of it, 0.0105 m, is ``hand_height``: the project's hand
+#: boxes span ``|z| <= hand_height``). From ``franka_panda/meshes/collision/finger.obj``. The hand
+#: body behind the palm is wider (0.21 m across the closing direction) than ``outer_diameter``;
+#: the arm-level collision check covers it.
+PANDA_HAND = HandGeometry(
+    finger_width=0.026,
+    outer_diameter=0.08 + 2 * 0.026,
+    hand_depth=0.046,
+    hand_height=0.0105,
+    init_bite=0.01,
+    max_aperture=0.08,
 )
 
 
@@ -201,7 +223,8 @@ def grasp_from_hand(hand_poses: ArrayLike) -> FloatArray:
 
 
 class PandaArm:
-    """A Franka Panda with a wrist camera, loaded into ``scene``'s PyBullet client.
+    """A Franka Panda with a wrist camera, loaded into ``scene``'s PyBullet client: a
+    :class:`~vpenv.robot.protocol.Robot`.
 
     Args:
         scene: the world (the arm lives in its client and is removed with :meth:`remove`).
@@ -213,6 +236,16 @@ class PandaArm:
 
     The arm starts at :data:`READY` with the fingers open.
     """
+
+    name = "panda"
+    hand = PANDA_HAND
+    num_joints = 7
+    grasp_to_hand = GRASP_TO_HAND
+    hand_to_tcp = HAND_TO_TCP
+    finger_open = FINGER_OPEN
+    finger_links = FINGER_JOINTS
+    friction_links = (*FINGER_JOINTS, *range(8))
+    joint_errors = True
 
     def __init__(
         self,
@@ -276,6 +309,11 @@ class PandaArm:
             for j in FINGER_JOINTS:
                 client.resetJointState(self.body_id, j, float(fingers))
 
+    def set_finger_positions(self, values: ArrayLike) -> None:
+        """Put each finger (kinematically) at its value of ``values`` (2,)."""
+        for j, value in zip(FINGER_JOINTS, np.asarray(values, dtype=np.float64).reshape(2)):
+            self.client.resetJointState(self.body_id, j, float(value))
+
     def joint_positions(self) -> FloatArray:
         """Current arm joint values (7,)."""
         return np.array([s[0] for s in self.client.getJointStates(self.body_id, list(ARM_JOINTS))])
@@ -307,10 +345,68 @@ class PandaArm:
         mount = self.camera_mount if mount is None else np.asarray(mount, dtype=np.float64)
         return numerics.batched_matmul(self.hand_pose(joints), mount)
 
+    def hand_from_grasp(self, grasp_poses: ArrayLike) -> FloatArray:
+        """``panda_hand`` poses that realise grasp poses (:func:`hand_from_grasp`)."""
+        return hand_from_grasp(grasp_poses)
+
+    def true_joints(self, commanded: ArrayLike, errors=None) -> FloatArray:
+        """Where the arm truly stands when commanded to ``commanded`` (``(..., 7)``): the error
+        model's encoder bias and compliance sag (:meth:`RoundErrors.true_joints`), none without
+        ``errors``."""
+        q = np.asarray(commanded, dtype=np.float64)
+        return q if errors is None else errors.true_joints(q)  # configuration-dependent (compliance)
+
     def link_pose(self, link: int) -> FloatArray:
         """World pose of a link's URDF frame in the simulation's current state (PyBullet FK)."""
         state = self.client.getLinkState(self.body_id, link, computeForwardKinematics=True)
         return make_pose(Rotation.from_quat(state[5]).as_matrix(), state[4])
+
+    # -- reachability and trials -------------------------------------------------------------
+    def solver(self, params, stats: dict[str, int]):
+        """The arm's IK and collision checks (:class:`vpenv.robot.ik.PandaSolver`)."""
+        from vpenv.robot.ik import PandaSolver  # ik builds on this module
+
+        return PandaSolver(self, params, stats)
+
+    def spawn(self, scene: Scene) -> PandaArm:
+        """A Panda at this arm's base in another world (a grasp trial's), without visual shapes."""
+        arm = PandaArm(scene, intrinsics=self.intrinsics, visual=False)
+        if not np.array_equal(arm.base_pose, self.base_pose):
+            quat = Rotation.from_matrix(self.base_pose[:3, :3]).as_quat()
+            scene.client.resetBasePositionAndOrientation(arm.body_id, self.base_pose[:3, 3].tolist(), quat.tolist())
+            arm.base_pose = self.base_pose.copy()
+        return arm
+
+    def drive(
+        self,
+        joints: ArrayLike,
+        fingers: float | None = None,
+        finger_force: float = FINGER_FORCE,
+        finger_speed: float = FINGER_SPEED,
+        position_gain: float = POSITION_GAIN,
+    ) -> None:
+        """Position control: the arm joints towards ``joints`` with the URDF's efforts
+        (:data:`ARM_EFFORT`) and ``position_gain``; the fingers, when given, towards ``fingers``
+        with ``finger_force`` at ``finger_speed``."""
+        client = self.client
+        client.setJointMotorControlArray(
+            self.body_id,
+            list(ARM_JOINTS),
+            pybullet.POSITION_CONTROL,
+            targetPositions=np.asarray(joints, dtype=np.float64).tolist(),
+            forces=list(ARM_EFFORT),
+            positionGains=[position_gain] * 7,
+        )
+        if fingers is not None:
+            for j in FINGER_JOINTS:
+                client.setJointMotorControl2(
+                    self.body_id,
+                    j,
+                    pybullet.POSITION_CONTROL,
+                    targetPosition=float(fingers),
+                    force=finger_force,
+                    maxVelocity=finger_speed,
+                )
 
     # -- rendering ---------------------------------------------------------------------------
     @property

@@ -20,6 +20,12 @@ later magnitudes are zero draws exactly what it drew before they existed):
   ``s r`` along its ray (:meth:`RoundErrors.perceived_image`): a far view misplaces more than a
   near one.
 
+Which parts apply is the robot's (:attr:`~vpenv.robot.protocol.Robot.joint_errors`): the Panda
+takes them all; the floating hand (:mod:`vpenv.robot.floating`) has no joints, so the bias and the
+compliance do not apply to it (it reaches the commanded pose) and only the camera mount error and
+the depth scale do. The kinematic methods below take the robot and ask it
+(:meth:`Robot.true_joints`).
+
 Perception uses the *nominal* kinematics: the cloud seen from the true camera pose
 ``FK(true_joints(q_cmd)) @ CAMERA_MOUNT @ E`` is placed in the world with the believed pose
 ``FK(q_cmd) @ CAMERA_MOUNT`` (:meth:`RoundErrors.perception_transform`, rigid), its depths scaled
@@ -58,7 +64,8 @@ from numpy.typing import ArrayLike, NDArray
 
 from vpenv import numerics
 from vpenv.geometry import invert_pose, make_pose, rotation_about_axis
-from vpenv.robot.arm import PandaArm, _fk_frames, urdf_path
+from vpenv.robot.arm import _fk_frames, urdf_path
+from vpenv.robot.protocol import Robot
 from vpenv.sim.depth import DepthImage
 
 FloatArray = NDArray[np.float64]
@@ -336,23 +343,23 @@ class RoundErrors:
         offset = self.joint_offset(np.asarray(commanded, dtype=np.float64).reshape(7))
         return replace(self, joint_bias=offset, compliance=np.zeros(7))
 
-    def true_mount(self, arm: PandaArm) -> FloatArray:
+    def true_mount(self, arm: Robot) -> FloatArray:
         return numerics.batched_matmul(arm.camera_mount, self.mount_error)
 
-    def executed_tcp_pose(self, arm: PandaArm, commanded: ArrayLike) -> FloatArray:
+    def executed_tcp_pose(self, arm: Robot, commanded: ArrayLike) -> FloatArray:
         """The TCP pose the arm reaches when commanded to ``commanded`` (true kinematics)."""
-        return arm.tcp_pose(self.true_joints(commanded))
+        return arm.tcp_pose(arm.true_joints(commanded, self))
 
-    def executed_grasp_pose(self, arm: PandaArm, commanded: ArrayLike) -> FloatArray:
+    def executed_grasp_pose(self, arm: Robot, commanded: ArrayLike) -> FloatArray:
         """The grasp-frame pose the hand reaches when commanded to ``commanded``."""
-        return arm.grasp_pose(self.true_joints(commanded))
+        return arm.grasp_pose(arm.true_joints(commanded, self))
 
-    def true_camera_pose(self, arm: PandaArm, commanded: ArrayLike) -> FloatArray:
+    def true_camera_pose(self, arm: Robot, commanded: ArrayLike) -> FloatArray:
         """Where the wrist camera truly is (render from here)."""
-        return numerics.batched_matmul(arm.hand_pose(self.true_joints(commanded)), self.true_mount(arm))
+        return numerics.batched_matmul(arm.hand_pose(arm.true_joints(commanded, self)), self.true_mount(arm))
 
     @staticmethod
-    def believed_camera_pose(arm: PandaArm, commanded: ArrayLike) -> FloatArray:
+    def believed_camera_pose(arm: Robot, commanded: ArrayLike) -> FloatArray:
         """Where perception believes the camera is (nominal kinematics and mount)."""
         return arm.camera_pose(commanded)
 
@@ -366,7 +373,7 @@ class RoundErrors:
         depth = (image.depth.astype(np.float64) * (1.0 + self.depth_scale)).astype(np.float32)
         return DepthImage(depth=depth, pose=image.pose, intrinsics=image.intrinsics, segmentation=image.segmentation)
 
-    def perception_transform(self, arm: PandaArm, commanded: ArrayLike, near: ArrayLike | None = None) -> FloatArray:
+    def perception_transform(self, arm: Robot, commanded: ArrayLike, near: ArrayLike | None = None) -> FloatArray:
         """``believed @ inv(true)``: the rigid part of the misregistration (the whole of it when
         the depth scale is 0): maps true world points to where perception places them.
 
@@ -383,7 +390,7 @@ class RoundErrors:
             return numerics.batched_matmul(believed, numerics.batched_matmul(shift, true_inv))
         return numerics.batched_matmul(believed, true_inv)
 
-    def perception_map(self, arm: PandaArm, commanded: ArrayLike) -> FloatArray:
+    def perception_map(self, arm: Robot, commanded: ArrayLike) -> FloatArray:
         """``believed @ diag(1+s, 1+s, 1+s, 1) @ inv(true)``: where perception places a true
         world point, exactly (a similarity, not rigid, when ``s`` is not 0)."""
         scale = np.diag([1.0 + self.depth_scale] * 3 + [1.0])
@@ -392,11 +399,11 @@ class RoundErrors:
             self.believed_camera_pose(arm, commanded), numerics.batched_matmul(scale, true_inv)
         )
 
-    def perceived_points(self, arm: PandaArm, commanded: ArrayLike, points: ArrayLike) -> FloatArray:
+    def perceived_points(self, arm: Robot, commanded: ArrayLike, points: ArrayLike) -> FloatArray:
         """True world points ``(..., 3)`` -> where a view at ``commanded`` places them."""
         return numerics.transform(points, self.perception_map(arm, commanded))
 
-    def true_pose(self, arm: PandaArm, commanded: ArrayLike, pose: ArrayLike) -> FloatArray:
+    def true_pose(self, arm: Robot, commanded: ArrayLike, pose: ArrayLike) -> FloatArray:
         """The true world pose of a pose ``(4, 4)`` in the believed frame of the view at
         ``commanded`` (the view's misregistration undone): its position through the inverse of
         :meth:`perception_map`, its orientation through the rigid part (a depth scale keeps

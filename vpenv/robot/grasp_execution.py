@@ -1,7 +1,10 @@
-"""Physical grasp execution with the Panda (docs/DESIGN.md section 11).
+"""Physical grasp execution with any :class:`~vpenv.robot.protocol.Robot` (docs/DESIGN.md section 11).
 
 One :meth:`GraspExecutor.execute` plans in the scene and runs the trial in the executor's own
-physics world:
+physics world. The steps below are the Panda's; the robot's solver (:meth:`Robot.solver`) does the
+IK, the straight lines and the collision checks, and its physics copy (:meth:`Robot.spawn`,
+:meth:`Robot.drive`) moves in the trial, so the floating hand (:mod:`vpenv.robot.floating`) runs
+the same plan with its own rules (no path to the pre-grasp: the hand is put there):
 
 1. **Plan** (nominal kinematics, on the scene as it is), for the grasp pose and else its 180 deg
    twin about the approach: IK of the grasp (:class:`Reachability`, the object to grasp excepted);
@@ -37,7 +40,8 @@ physics world:
 
 With a :class:`~vpenv.robot.errors.RoundErrors`, the commands are planned on the nominal
 kinematics but the arm physically reaches ``errors.true_joints(commanded)`` (its encoders are
-biased and, with compliance, it sags under gravity by an amount that depends on the configuration).
+biased and, with compliance, it sags under gravity by an amount that depends on the configuration):
+:meth:`Robot.true_joints` (the floating hand has no joints to err: it reaches what it is commanded).
 """
 
 from __future__ import annotations
@@ -49,36 +53,19 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 import trimesh
 from numpy.typing import ArrayLike, NDArray
-from scipy.spatial.transform import Rotation
 
 from vpenv import numerics
-from vpenv.geometry import FLIP_ABOUT_APPROACH, make_pose, rotation_angle
+from vpenv.geometry import FLIP_ABOUT_APPROACH, make_pose
 from vpenv.grasp.ground_truth import FRICTION_CONE_DEG
 from vpenv.grasp.hand import HandGeometry
-from vpenv.robot.arm import ARM_JOINTS, FINGER_JOINTS, FINGER_OPEN, PandaArm, hand_from_grasp
-from vpenv.robot.ik import Reach, Reachability, _as_pose, polish
+from vpenv.robot.arm import ARM_EFFORT, PANDA_HAND  # noqa: F401  (re-exported: their old home)
+from vpenv.robot.ik import Reach, Reachability, _as_pose
+from vpenv.robot.protocol import Robot, check_robot
 from vpenv.sim.physics_constants import FINGER_FORCE, FINGER_SPEED, TIME_STEP
 from vpenv.sim.pile import ContactParams
-from vpenv.sim.quiet import pybullet
 from vpenv.sim.scene import PlacedObject, Scene
 
 FloatArray = NDArray[np.float64]
-
-#: The Panda gripper as a vpenv hand: the pads open to 0.08 m; fingers 0.046 m long beyond the
-#: palm face (tips at 0.1122 m, palm face at 0.0659 m along ``panda_hand`` z), 0.026 m thick along
-#: the closing direction at their base (the finger hull's thickness; 0.014 m at the tip) and
-#: 0.021 m wide along the hand axis (half of it, 0.0105 m, is ``hand_height``: the project's hand
-#: boxes span ``|z| <= hand_height``). From ``franka_panda/meshes/collision/finger.obj``. The hand
-#: body behind the palm is wider (0.21 m across the closing direction) than ``outer_diameter``;
-#: the arm-level collision check covers it.
-PANDA_HAND = HandGeometry(
-    finger_width=0.026,
-    outer_diameter=0.08 + 2 * 0.026,
-    hand_depth=0.046,
-    hand_height=0.0105,
-    init_bite=0.01,
-    max_aperture=0.08,
-)
 
 #: Every :attr:`GraspOutcome.cause`: ``"ok"`` then the failures, planning ones first.
 CAUSES = (
@@ -90,7 +77,6 @@ CAUSES = (
     "not_lifted",
     "wrong_object",
 )
-ARM_EFFORT = (87.0, 87.0, 87.0, 87.0, 12.0, 12.0, 12.0)
 
 
 @dataclass(frozen=True)
@@ -167,7 +153,9 @@ class GraspExecutor:
     """Executes grasps with ``arm`` in its scene (see the module docstring).
 
     Args:
-        arm: the :class:`PandaArm`.
+        arm: the robot (:class:`~vpenv.robot.protocol.Robot`: a :class:`PandaArm`, a
+            :class:`~vpenv.robot.FloatingHand`, ...): its solver plans the paths, its physics copy
+            (:meth:`Robot.spawn`) runs the trial.
         reach: a :class:`Reachability` for the arm (one is made when ``None``).
         params: :class:`ExecutionParams`.
         contact: the objects' and the table's contacts (:class:`~vpenv.sim.pile.ContactParams`;
@@ -179,14 +167,12 @@ class GraspExecutor:
 
     def __init__(
         self,
-        arm: PandaArm,
+        arm: Robot,
         reach: Reachability | None = None,
         params: ExecutionParams | None = None,
         contact: ContactParams | None = None,
     ):
-        if not isinstance(arm, PandaArm):
-            raise TypeError(f"arm must be a PandaArm, got {type(arm).__name__}")
-        self.arm = arm
+        self.arm = check_robot(arm, "arm")
         self.reach = Reachability(arm) if reach is None else reach
         if self.reach.arm is not arm:
             raise ValueError("reach belongs to another arm")
@@ -209,36 +195,8 @@ class GraspExecutor:
         self.close()
 
     # -- planning ------------------------------------------------------------------------------
-    def _joint_line(self, start: FloatArray, goal: FloatArray) -> FloatArray:
-        steps = max(1, int(math.ceil(np.max(np.abs(goal - start)) / self.params.joint_step)))
-        return start + (goal - start) * (np.arange(1, steps + 1)[:, None] / steps)
-
     def _path_clear(self, path: FloatArray, margin: float | None = None, ignore: tuple[int, ...] = ()) -> bool:
         return all(self.reach.collision(q, ignore=ignore, margin=margin) is None for q in path)
-
-    def _cartesian(
-        self, q_start: FloatArray, start: FloatArray, goal: FloatArray, partial: bool = False
-    ) -> FloatArray | None:
-        """Joint path for a straight TCP line between two grasp poses (same orientation), each
-        waypoint polished from the previous one; when a waypoint misses the tolerances, ``None``
-        (or, with ``partial``, the waypoints before it)."""
-        arm, p, rp = self.arm, self.params, self.reach.params
-        distance = float(np.linalg.norm(goal[:3, 3] - start[:3, 3]))
-        steps = max(1, int(math.ceil(distance / p.cartesian_step)))
-        to_tcp = numerics.batched_matmul(hand_from_grasp(np.eye(4)), make_pose(np.eye(3), [0.0, 0.0, 0.105]))
-        q, path = q_start, []
-        for k in range(1, steps + 1):
-            pose = start.copy()
-            pose[:3, 3] = start[:3, 3] + (goal[:3, 3] - start[:3, 3]) * (k / steps)
-            target = numerics.batched_matmul(pose, to_tcp)
-            q = polish(arm, q, target, 30)
-            tcp = arm.tcp_pose(q)
-            error = np.linalg.norm(tcp[:3, 3] - target[:3, 3])
-            angle = rotation_angle(tcp[:3, :3], target[:3, :3])
-            if error > rp.position_tolerance or angle > math.radians(rp.angle_tolerance_deg) or not arm.in_limits(q):
-                return np.array(path).reshape(-1, 7) if partial else None
-            path.append(q)
-        return np.array(path)
 
     def plan(
         self, grasp_pose: ArrayLike, target: PlacedObject | None = None, ignore: tuple[int, ...] = ()
@@ -264,13 +222,12 @@ class GraspExecutor:
             return best
         finally:
             self.arm.set_joints(saved[0])
-            for j, value in zip(FINGER_JOINTS, saved[1]):
-                self.arm.client.resetJointState(self.arm.body_id, j, float(value))
+            self.arm.set_finger_positions(saved[1])
 
     def _plan_one(
         self, pose: FloatArray, target: PlacedObject | None, start: FloatArray, others: tuple[int, ...] = ()
     ) -> tuple[str, dict]:
-        p = self.params
+        p, solver = self.params, self.reach.solver
         ignore = others if target is None else (*others, target.body_id)
         plan: dict = {"planned": pose}
         answer: Reach = self.reach.grasp(pose, ignore=ignore, twin=False)
@@ -278,12 +235,12 @@ class GraspExecutor:
             return "unreachable_grasp", plan
         pre = pose.copy()
         pre[:3, 3] -= pose[:3, 0] * p.pregrasp_distance
-        retreat = self._cartesian(answer.joints, pose, pre)
+        retreat = solver.line(answer.joints, pose, pre, p.cartesian_step)
         if retreat is None or self.reach.collision(retreat[-1], ignore=others) is not None:
             return "unreachable_pregrasp", plan
         q_pre = retreat[-1]
         plan["pregrasp"] = q_pre
-        path = self._joint_line(start, q_pre)
+        path = solver.joint_line(start, q_pre, p.joint_step)
         if not self._path_clear(path, ignore=others):
             via = pre.copy()
             via[2, 3] += p.via_height
@@ -291,7 +248,10 @@ class GraspExecutor:
             if not via_answer.reachable:
                 return "path_collision", plan
             path = np.concatenate(
-                [self._joint_line(start, via_answer.joints), self._joint_line(via_answer.joints, q_pre)]
+                [
+                    solver.joint_line(start, via_answer.joints, p.joint_step),
+                    solver.joint_line(via_answer.joints, q_pre, p.joint_step),
+                ]
             )
             if not self._path_clear(path, ignore=others):
                 return "path_collision", plan
@@ -303,59 +263,36 @@ class GraspExecutor:
         plan["approach"] = approach
         lifted = pose.copy()
         lifted[2, 3] += p.lift_height
-        lift = self._cartesian(answer.joints, pose, lifted, partial=True)
+        lift = solver.line(answer.joints, pose, lifted, p.cartesian_step, partial=True)
         plan["lift"] = lift if len(lift) else answer.joints[None]  # physics decides how high it gets
         return "ok", plan
 
     # -- physics -------------------------------------------------------------------------------
-    def _trial_world(self) -> tuple[Scene, PandaArm]:
+    def _trial_world(self) -> tuple[Scene, Robot]:
         """The trial world, reset to a new world's state, with the scene's table (the contacts'
-        table friction) and a Panda at the arm's base pose (module docstring, step 2)."""
+        table friction) and the robot's physics copy (:meth:`Robot.spawn`; module docstring,
+        step 2)."""
         scene = self.arm.scene
         if self._world is None or self._world.is_closed:
             self._world = Scene(
                 table=scene.table_id is not None, table_size=scene.table_size, table_thickness=scene.table_thickness
             )
         self.contact.reset_world(self._world)
-        arm = PandaArm(self._world, intrinsics=self.arm.intrinsics, visual=False)
-        if not np.array_equal(arm.base_pose, self.arm.base_pose):
-            quat = Rotation.from_matrix(self.arm.base_pose[:3, :3]).as_quat()
-            self._world.client.resetBasePositionAndOrientation(
-                arm.body_id, self.arm.base_pose[:3, 3].tolist(), quat.tolist()
-            )
-            arm.base_pose = self.arm.base_pose.copy()
-        return self._world, arm
+        return self._world, self.arm.spawn(self._world)
 
-    def _drive(
-        self, arm: PandaArm, joints: FloatArray, fingers: float | None = None, finger_force: float | None = None
-    ) -> None:
-        client, p = arm.client, self.params
-        client.setJointMotorControlArray(
-            arm.body_id,
-            list(ARM_JOINTS),
-            pybullet.POSITION_CONTROL,
-            targetPositions=np.asarray(joints, dtype=np.float64).tolist(),
-            forces=list(ARM_EFFORT),
-            positionGains=[p.position_gain] * 7,
+    def _drive(self, arm: Robot, joints: FloatArray, fingers: float | None = None) -> None:
+        p = self.params
+        arm.drive(
+            joints, fingers, finger_force=p.finger_force, finger_speed=p.finger_speed, position_gain=p.position_gain
         )
-        if fingers is not None:
-            for j in FINGER_JOINTS:
-                client.setJointMotorControl2(
-                    arm.body_id,
-                    j,
-                    pybullet.POSITION_CONTROL,
-                    targetPosition=float(fingers),
-                    force=p.finger_force if finger_force is None else finger_force,
-                    maxVelocity=p.finger_speed,
-                )
 
-    def _steps(self, arm: PandaArm, count: int) -> None:
+    def _steps(self, arm: Robot, count: int) -> None:
         client = arm.client
         for _ in range(count):
             client.stepSimulation()
         self._count += count
 
-    def _follow(self, arm: PandaArm, path: FloatArray, seconds: float, true_joints) -> None:
+    def _follow(self, arm: Robot, path: FloatArray, seconds: float, true_joints) -> None:
         """Track a joint path in ``seconds`` of simulated time, then settle briefly on its end."""
         p = self.params
         total = max(1, int(round(seconds / p.time_step)))
@@ -391,8 +328,7 @@ class GraspExecutor:
             return outcome
 
         def true_joints(q):
-            q = np.asarray(q, dtype=np.float64)
-            return q if errors is None else errors.true_joints(q)  # configuration-dependent (compliance)
+            return arm.true_joints(q, errors)  # configuration-dependent (compliance); the robot's rule
 
         outcome.commanded_joints = plan["grasp"].copy()
         outcome.executed = arm.grasp_pose(true_joints(plan["grasp"]))
@@ -406,10 +342,10 @@ class GraspExecutor:
             client.setGravity(0.0, 0.0, -9.81)
             client.setTimeStep(p.time_step)
             finger_friction = p.grip_friction / self.contact.friction  # PyBullet multiplies the two
-            for j in (*FINGER_JOINTS, *range(8)):
+            for j in trial.friction_links:
                 client.changeDynamics(trial.body_id, j, lateralFriction=finger_friction)
-            trial.set_joints(true_joints(plan["pregrasp"]), fingers=FINGER_OPEN)
-            self._drive(trial, true_joints(plan["pregrasp"]), fingers=FINGER_OPEN)
+            trial.set_joints(true_joints(plan["pregrasp"]), fingers=trial.finger_open)
+            self._drive(trial, true_joints(plan["pregrasp"]), fingers=trial.finger_open)
             self._steps(trial, int(round(p.settle_time / p.time_step)))
             start_z = {b: client.getBasePositionAndOrientation(t.body_id)[0][2] for b, t in twins.items()}
             self._follow(trial, plan["approach"], p.pregrasp_distance / p.approach_speed, true_joints)
@@ -426,7 +362,7 @@ class GraspExecutor:
                 twin = twins[static].body_id
                 touching = sum(
                     bool(client.getClosestPoints(trial.body_id, twin, p.contact_distance, linkIndexA=j))
-                    for j in FINGER_JOINTS
+                    for j in trial.finger_links
                 )
                 return static, touching, client.getBasePositionAndOrientation(twin)[0][2] - start_z[static]
 

@@ -1,6 +1,10 @@
-"""Inverse kinematics and reachability of hand, grasp and wrist-camera poses for :class:`PandaArm`.
+"""Inverse kinematics and reachability of hand, grasp and wrist-camera poses.
 
-A pose is *reachable* when, for one of several IK starts,
+:class:`Reachability` asks any :class:`~vpenv.robot.protocol.Robot` (its queries, frames, camera
+housing check and cache are the same for every robot); the robot's solver
+(:meth:`Robot.solver`) does the cheap refusals, the IK and the collision checks. The Panda's,
+:class:`PandaSolver`, follows. A pose is *reachable* for the Panda when, for one of several IK
+starts,
 
 1. PyBullet's ``calculateInverseKinematics`` (null-space form, with the URDF's joint limits and
    the start as rest pose; called repeatedly, each time from the previous solution) converges:
@@ -41,14 +45,13 @@ from vpenv.robot.arm import (
     ADJACENT_PAIRS,
     ARM_JOINTS,
     COLLISION_LINKS,
-    FINGER_JOINTS,
     FINGER_OPEN,
-    HAND_TO_TCP,
     TCP_LINK,
     PandaArm,
     hand_from_grasp,
     tcp_jacobian,
 )
+from vpenv.robot.protocol import HandSolver, Robot, check_robot
 from vpenv.sim.quiet import pybullet
 
 FloatArray = NDArray[np.float64]
@@ -162,22 +165,19 @@ def _as_point(point: ArrayLike, name: str) -> FloatArray:
     return point
 
 
-class Reachability:
-    """Reachability queries for one arm in its scene (cached).
+class PandaSolver:
+    """The Panda's IK and collision checks (module docstring), for one :class:`Reachability`.
 
     Args:
         arm: the :class:`PandaArm`.
-        params: :class:`ReachParams`.
+        params: :class:`ReachParams` (the random IK starts are drawn from ``params.seed``).
+        stats: the counters it adds its ``ik_calls`` to.
     """
 
-    def __init__(self, arm: PandaArm, params: ReachParams | None = None) -> None:
-        if not isinstance(arm, PandaArm):
-            raise TypeError(f"arm must be a PandaArm, got {type(arm).__name__}")
+    def __init__(self, arm: PandaArm, params: ReachParams, stats: dict[str, int]) -> None:
         self.arm = arm
-        self.params = ReachParams() if params is None else params
-        self._cache: dict[tuple, Reach] = {}
-        self._world_key: tuple | None = None
-        self._probe: int | None = None
+        self.params = params
+        self.stats = stats
         self._pairs = [(a, b) for a, b in itertools.combinations(COLLISION_LINKS, 2) if (a, b) not in ADJACENT_PAIRS]
         rng = np.random.default_rng(self.params.seed)
         self._random_seeds = rng.uniform(arm.lower, arm.upper, size=(self.params.seeds - 2, 7))
@@ -187,44 +187,22 @@ class Reachability:
             [*arm.upper.tolist(), FINGER_OPEN, FINGER_OPEN],
             [*span.tolist(), FINGER_OPEN, FINGER_OPEN],
         )
-        self.stats = {"queries": 0, "cache_hits": 0, "ik_calls": 0}
-
-    # -- cache ---------------------------------------------------------------------------------
-    def _current_world_key(self) -> tuple:
-        # the revision changes with every object added, moved or removed (body ids are reused)
-        scene = self.arm.scene
-        return (scene.revision, tuple(o.body_id for o in scene.objects), scene.table_id, self.arm.body_id)
-
-    def _lookup(self, kind: str, pose: FloatArray, extra: tuple = ()) -> tuple[tuple, Reach | None]:
-        world = self._current_world_key()
-        if world != self._world_key:
-            self._cache.clear()
-            self._world_key = world
-        key = (kind, np.round(pose, self.params.cache_decimals).tobytes(), extra)
-        self.stats["queries"] += 1
-        hit = self._cache.get(key)
-        if hit is not None:
-            self.stats["cache_hits"] += 1
-        return key, hit
-
-    def clear_cache(self) -> None:
-        self._cache.clear()
 
     # -- collision -----------------------------------------------------------------------------
     def collision(
         self,
         joints: ArrayLike,
-        fingers: float = FINGER_OPEN,
+        fingers: float | None = None,
         ignore: tuple[int, ...] = (),
         margin: float | None = None,
     ) -> str | None:
-        """``None`` when the arm at ``joints`` (fingers at ``fingers``) is collision-free, else the
-        reason (``"self_collision"``, ``"table_collision"``, ``"object_collision"``). Penetrations
-        up to ``margin`` (default ``params.collision_margin``) are allowed; bodies in ``ignore``
-        are not checked. The arm is left at ``joints``."""
+        """``None`` when the arm at ``joints`` (fingers at ``fingers``, default open) is
+        collision-free, else the reason (``"self_collision"``, ``"table_collision"``,
+        ``"object_collision"``). Penetrations up to ``margin`` (default ``params.collision_margin``)
+        are allowed; bodies in ``ignore`` are not checked. The arm is left at ``joints``."""
         arm, client = self.arm, self.arm.client
         margin = -(self.params.collision_margin if margin is None else margin)
-        arm.set_joints(joints, fingers=fingers)
+        arm.set_joints(joints, fingers=FINGER_OPEN if fingers is None else fingers)
         body = arm.body_id
         for a, b in self._pairs:
             points = client.getClosestPoints(body, body, 0.0, a, b)
@@ -242,35 +220,6 @@ class Reachability:
             if any(p[8] < margin for p in points):
                 return "object_collision"
         return None
-
-    def _probe_body(self) -> int:
-        if self._probe is None:
-            client = self.arm.client
-            shape = client.createCollisionShape(pybullet.GEOM_SPHERE, radius=self.params.camera_clearance)
-            self._probe = int(client.createMultiBody(0.0, shape, -1, basePosition=list(_PARK)))
-            client.setCollisionFilterGroupMask(self._probe, -1, 0, 0)
-        return self._probe
-
-    def camera_blocked(self, position: ArrayLike, ignore: tuple[int, ...] = ()) -> str | None:
-        """``"camera_in_table"`` / ``"camera_in_object"`` when a camera housing at ``position`` touches
-        the table / an object (those in ``ignore`` not checked), else ``None``."""
-        position = np.asarray(position, dtype=np.float64).reshape(3)
-        client, scene = self.arm.client, self.arm.scene
-        probe = self._probe_body()
-        client.resetBasePositionAndOrientation(probe, position.tolist(), [0, 0, 0, 1])
-        try:
-            if position[2] < self.params.camera_clearance and scene.table_id is not None:
-                lo, hi = client.getAABB(scene.table_id)
-                if lo[0] <= position[0] <= hi[0] and lo[1] <= position[1] <= hi[1]:
-                    return "camera_in_table"
-            if scene.table_id is not None and client.getClosestPoints(probe, scene.table_id, 0.0):
-                return "camera_in_table"
-            for placed in scene.objects:
-                if placed.body_id not in ignore and client.getClosestPoints(probe, placed.body_id, 0.0):
-                    return "camera_in_object"
-            return None
-        finally:
-            client.resetBasePositionAndOrientation(probe, list(_PARK), [0, 0, 0, 1])
 
     # -- IK ------------------------------------------------------------------------------------
     def _starts(self, tcp_target: FloatArray) -> list[FloatArray]:
@@ -350,10 +299,10 @@ class Reachability:
             return best
         finally:
             arm.set_joints(saved[0])
-            for j, value in zip(FINGER_JOINTS, saved[1]):
-                arm.client.resetJointState(arm.body_id, j, float(value))
+            arm.set_finger_positions(saved[1])
 
-    def _precheck(self, position: FloatArray, tcp_target: FloatArray) -> str | None:
+    def precheck(self, position: FloatArray, tcp_target: FloatArray) -> str | None:
+        """``"behind_base"`` / ``"out_of_reach"`` (module docstring), else ``None``."""
         arm, p = self.arm, self.params
         local = numerics.matvec(invert_pose(arm.base_pose), np.append(position, 1.0))
         if local[0] < p.min_forward:
@@ -363,6 +312,136 @@ class Reachability:
         if np.linalg.norm(flange - shoulder) > p.max_wrist_reach:
             return "out_of_reach"
         return None
+
+    # -- paths ---------------------------------------------------------------------------------
+    def line(
+        self, joints: FloatArray, start: FloatArray, goal: FloatArray, step: float, partial: bool = False
+    ) -> FloatArray | None:
+        """Joint path for a straight TCP line between two grasp poses (same orientation), a
+        waypoint every ``step`` m, each polished from the previous one; when a waypoint misses
+        the tolerances, ``None`` (or, with ``partial``, the waypoints before it)."""
+        arm, rp = self.arm, self.params
+        distance = float(np.linalg.norm(goal[:3, 3] - start[:3, 3]))
+        steps = max(1, int(math.ceil(distance / step)))
+        to_tcp = numerics.batched_matmul(hand_from_grasp(np.eye(4)), make_pose(np.eye(3), [0.0, 0.0, 0.105]))
+        q, path = joints, []
+        for k in range(1, steps + 1):
+            pose = start.copy()
+            pose[:3, 3] = start[:3, 3] + (goal[:3, 3] - start[:3, 3]) * (k / steps)
+            target = numerics.batched_matmul(pose, to_tcp)
+            q = polish(arm, q, target, 30)
+            tcp = arm.tcp_pose(q)
+            error = np.linalg.norm(tcp[:3, 3] - target[:3, 3])
+            angle = rotation_angle(tcp[:3, :3], target[:3, :3])
+            if error > rp.position_tolerance or angle > math.radians(rp.angle_tolerance_deg) or not arm.in_limits(q):
+                return np.array(path).reshape(-1, 7) if partial else None
+            path.append(q)
+        return np.array(path)
+
+    def joint_line(self, start: FloatArray, goal: FloatArray, step: float) -> FloatArray:
+        """A straight line in joint space, no joint moving more than ``step`` rad between waypoints."""
+        steps = max(1, int(math.ceil(np.max(np.abs(goal - start)) / step)))
+        return start + (goal - start) * (np.arange(1, steps + 1)[:, None] / steps)
+
+
+class Reachability:
+    """Reachability queries for one robot in its scene (cached).
+
+    Args:
+        arm: the robot (:class:`~vpenv.robot.protocol.Robot`: a :class:`PandaArm`, a
+            :class:`~vpenv.robot.FloatingHand`, ...); its :meth:`~Robot.solver` does the IK.
+        params: :class:`ReachParams`.
+
+    The queries, the frames (hand, grasp, camera, TCP), the camera housing's check and the cache
+    are the same for every robot; the cheap refusals, the IK and the collision checks are the
+    robot's solver's.
+    """
+
+    def __init__(self, arm: Robot, params: ReachParams | None = None) -> None:
+        check_robot(arm, "arm")
+        self.arm = arm
+        self.params = ReachParams() if params is None else params
+        self._cache: dict[tuple, Reach] = {}
+        self._world_key: tuple | None = None
+        self._probe: int | None = None
+        self.stats = {"queries": 0, "cache_hits": 0, "ik_calls": 0}
+        self.solver: HandSolver = arm.solver(self.params, self.stats)
+
+    @property
+    def robot(self) -> Robot:
+        """The robot (the same as :attr:`arm`)."""
+        return self.arm
+
+    # -- cache ---------------------------------------------------------------------------------
+    def _current_world_key(self) -> tuple:
+        # the revision changes with every object added, moved or removed (body ids are reused)
+        scene = self.arm.scene
+        return (scene.revision, tuple(o.body_id for o in scene.objects), scene.table_id, self.arm.body_id)
+
+    def _lookup(self, kind: str, pose: FloatArray, extra: tuple = ()) -> tuple[tuple, Reach | None]:
+        world = self._current_world_key()
+        if world != self._world_key:
+            self._cache.clear()
+            self._world_key = world
+        key = (kind, np.round(pose, self.params.cache_decimals).tobytes(), extra)
+        self.stats["queries"] += 1
+        hit = self._cache.get(key)
+        if hit is not None:
+            self.stats["cache_hits"] += 1
+        return key, hit
+
+    def clear_cache(self) -> None:
+        self._cache.clear()
+
+    # -- collision -----------------------------------------------------------------------------
+    def collision(
+        self,
+        joints: ArrayLike,
+        fingers: float | None = None,
+        ignore: tuple[int, ...] = (),
+        margin: float | None = None,
+    ) -> str | None:
+        """``None`` when the robot at ``joints`` (fingers at ``fingers``, default open) is
+        collision-free, else the reason (``"self_collision"``, ``"table_collision"``,
+        ``"object_collision"``). Penetrations up to ``margin`` (default ``params.collision_margin``)
+        are allowed; bodies in ``ignore`` are not checked. The robot is left at ``joints``."""
+        return self.solver.collision(joints, fingers=fingers, ignore=ignore, margin=margin)
+
+    def _probe_body(self) -> int:
+        if self._probe is None:
+            client = self.arm.client
+            shape = client.createCollisionShape(pybullet.GEOM_SPHERE, radius=self.params.camera_clearance)
+            self._probe = int(client.createMultiBody(0.0, shape, -1, basePosition=list(_PARK)))
+            client.setCollisionFilterGroupMask(self._probe, -1, 0, 0)
+        return self._probe
+
+    def camera_blocked(self, position: ArrayLike, ignore: tuple[int, ...] = ()) -> str | None:
+        """``"camera_in_table"`` / ``"camera_in_object"`` when a camera housing at ``position`` touches
+        the table / an object (those in ``ignore`` not checked), else ``None``."""
+        position = np.asarray(position, dtype=np.float64).reshape(3)
+        client, scene = self.arm.client, self.arm.scene
+        probe = self._probe_body()
+        client.resetBasePositionAndOrientation(probe, position.tolist(), [0, 0, 0, 1])
+        try:
+            if position[2] < self.params.camera_clearance and scene.table_id is not None:
+                lo, hi = client.getAABB(scene.table_id)
+                if lo[0] <= position[0] <= hi[0] and lo[1] <= position[1] <= hi[1]:
+                    return "camera_in_table"
+            if scene.table_id is not None and client.getClosestPoints(probe, scene.table_id, 0.0):
+                return "camera_in_table"
+            for placed in scene.objects:
+                if placed.body_id not in ignore and client.getClosestPoints(probe, placed.body_id, 0.0):
+                    return "camera_in_object"
+            return None
+        finally:
+            client.resetBasePositionAndOrientation(probe, list(_PARK), [0, 0, 0, 1])
+
+    # -- IK ------------------------------------------------------------------------------------
+    def solve_tcp(self, tcp_target: ArrayLike, ignore: tuple[int, ...] = ()) -> Reach:
+        """Reachability of a TCP pose (no cache, no pre-checks): the robot's solver.
+
+        ``ValueError`` unless ``tcp_target`` is a finite 4x4 rigid transform."""
+        return self.solver.solve_tcp(tcp_target, ignore=ignore)
 
     def _convert(self, answer: Reach, to_tcp: FloatArray, request: FloatArray) -> Reach:
         """Express an answer for TCP poses in the requested frame (``request = tcp @ inv(to_tcp)``)."""
@@ -377,13 +456,13 @@ class Reachability:
         if hit is not None:
             return hit
         tcp_target = numerics.batched_matmul(request, to_tcp)
-        reason = self._precheck(request[:3, 3], tcp_target)
+        reason = self.solver.precheck(request[:3, 3], tcp_target)
         if reason is None and kind == "camera":
             reason = self.camera_blocked(request[:3, 3], ignore)
         if reason is not None:
             answer = Reach(False, reason, request=request)
         else:
-            answer = self._convert(self.solve_tcp(tcp_target, ignore=ignore), to_tcp, request)
+            answer = self._convert(self.solver.solve_tcp(tcp_target, ignore=ignore), to_tcp, request)
         # Errors are measured on the TCP; for the camera and grasp frames rotation errors are the
         # same and position errors differ by at most the lever arm times the (tiny) angle error.
         self._cache[key] = answer
@@ -391,15 +470,15 @@ class Reachability:
 
     # -- public queries --------------------------------------------------------------------------
     def hand(self, pose: ArrayLike, ignore: tuple[int, ...] = ()) -> Reach:
-        """Reachability of a ``panda_hand`` pose."""
-        return self._query("hand", _as_pose(pose), HAND_TO_TCP, ignore)
+        """Reachability of a hand (``panda_hand``) pose."""
+        return self._query("hand", _as_pose(pose), self.arm.hand_to_tcp, ignore)
 
     def grasp(self, pose: ArrayLike, ignore: tuple[int, ...] = (), twin: bool = True) -> Reach:
         """Reachability of a grasp pose (vpenv grasp frame). With ``twin`` the 180 deg twin about the
         approach (the same grasp for the symmetric Panda hand) is tried when the pose itself is not
         reachable; ``request`` says which one the answer is for."""
         pose = _as_pose(pose)
-        to_tcp = numerics.batched_matmul(hand_from_grasp(np.eye(4)), HAND_TO_TCP)
+        to_tcp = numerics.batched_matmul(self.arm.hand_from_grasp(np.eye(4)), self.arm.hand_to_tcp)
         first = self._query("grasp", pose, to_tcp, ignore)
         if first.reachable or not twin or first.reason in ("behind_base",):
             return first
@@ -414,11 +493,11 @@ class Reachability:
         """Reachability of a wrist-camera pose (OpenCV frame). ``rolls > 1`` also tries the pose turned
         about its optical axis by multiples of ``360 / rolls`` deg (same viewpoint and view
         direction, image rotated) and returns the first reachable one (``request`` is that pose).
-        Bodies in ``ignore`` are checked neither against the arm nor against the camera housing."""
+        Bodies in ``ignore`` are checked neither against the robot nor against the camera housing."""
         pose = _as_pose(pose)
         if rolls < 1:
             raise ValueError(f"rolls must be >= 1, got {rolls}")
-        to_tcp = numerics.batched_matmul(invert_pose(self.arm.camera_mount), HAND_TO_TCP)
+        to_tcp = numerics.batched_matmul(invert_pose(self.arm.camera_mount), self.arm.hand_to_tcp)
         rank = {r: i for i, r in enumerate(REASONS)}
         best = None
         for k in range(rolls):

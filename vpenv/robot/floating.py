@@ -1,0 +1,438 @@
+"""The floating Panda hand: a gripper with a wrist camera and no arm (the VGN/GIGA setting).
+
+VGN (Breyer et al. 2020) and GIGA (Jiang et al. 2021) evaluate grasps with a free-flying hand:
+whatever pose a grasp asks for, the hand is put there. :class:`FloatingHand` is that robot for
+vpenv, a :class:`~vpenv.robot.protocol.Robot` beside :class:`~vpenv.robot.PandaArm`:
+
+* **The body:** the Panda hand and its two fingers, built from the Panda URDF's hand links
+  (pybullet_data ships no separate hand URDF): ``panda_hand``'s collision and visual meshes,
+  0.81 kg with its centre of mass 0.04 m along hand z; the fingers' meshes on prismatic joints
+  at hand z 0.0584 (0-0.04 m each, 0.1 kg), coupled by a gear constraint as on the arm. The
+  hand frame, the grasp frame, the TCP and the wrist camera mount are the arm's
+  (:data:`~vpenv.robot.arm.GRASP_TO_HAND`, :data:`~vpenv.robot.arm.HAND_TO_TCP`,
+  :data:`~vpenv.robot.arm.CAMERA_MOUNT`), so a view or a grasp is the same pose for either robot.
+* **Joint vector:** the hand pose itself, its top three rows row-major (12 floats,
+  :func:`pose_to_joints` / :func:`joints_to_pose`): forward kinematics is the commanded pose,
+  exactly, and no angle is ever converted.
+* **Reachability** (:class:`FloatingSolver`): every pose is reachable unless the hand there (the
+  fingers open) touches the table or an object not ignored (``"table_collision"`` /
+  ``"object_collision"``), or the requested frame's origin is below the table top
+  (``"table_collision"`` without a check). With the clutter world's rule (the objects are left
+  out of the robot's own checks) every view and grasp above the table is reachable: the camera
+  housing and the hand's sweep are then checked against the believed cloud alone.
+* **Grasp trials:** the executor's plan (:class:`~vpenv.robot.GraspExecutor`) with straight
+  lines of the hand (exact), and no path to the pre-grasp: the hand is put there, as VGN resets
+  its hand at the pre-grasp. In the trial world the hand is a dynamic body held by a fixed
+  constraint to the world (``createConstraint``) whose target :meth:`FloatingHand.drive` moves
+  (``changeConstraint``, at most :attr:`FloatingHand.max_force` N; VGN's 300 N); the fingers
+  close under the arm's finger control.
+* **Error model:** no joints, so the error model's joint bias and compliance do not apply
+  (:attr:`joint_errors` false: the hand reaches the commanded pose); the camera mount error and
+  the depth scale do (:mod:`vpenv.robot.errors`).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+from collections.abc import Iterator
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from scipy.spatial.transform import Rotation
+
+from vpenv import numerics
+from vpenv.geometry import invert_pose, make_pose
+from vpenv.robot.arm import (
+    CAMERA_MOUNT,
+    FINGER_OPEN,
+    GRASP_TO_HAND,
+    HAND_TO_TCP,
+    PANDA_HAND,
+    hand_from_grasp,
+    urdf_path,
+)
+from vpenv.robot.ik import Reach, ReachParams, _as_pose
+from vpenv.sim.intrinsics import CameraIntrinsics
+from vpenv.sim.physics_constants import FINGER_FORCE, FINGER_SPEED
+from vpenv.sim.quiet import pybullet
+from vpenv.sim.scene import Scene
+
+FloatArray = NDArray[np.float64]
+
+#: ``panda_hand``'s mass (kg) and centre of mass along hand z (m), from the URDF.
+HAND_MASS = 0.81
+HAND_COM_Z = 0.04
+#: Each finger's mass (kg), centre of mass in its link frame (m), joint origin along hand z (m).
+FINGER_MASS = 0.1
+FINGER_COM = (0.0, 0.01, 0.02)
+FINGER_Z = 0.0584
+#: The floating hand's home: 0.6 m above the table centre, pointing straight down.
+FLOATING_READY_POSE = make_pose(np.array([[1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, -1.0]]), [0.0, 0.0, 0.6])
+#: The drive constraint's force limit (N): VGN's.
+MAX_FORCE = 300.0
+
+
+def pose_to_joints(poses: ArrayLike) -> FloatArray:
+    """Hand poses ``(..., 4, 4)`` -> the floating hand's joint vectors ``(..., 12)`` (the top three
+    rows, row-major)."""
+    poses = np.asarray(poses, dtype=np.float64)
+    if poses.shape[-2:] != (4, 4):
+        raise ValueError(f"expected hand poses (..., 4, 4), got shape {poses.shape}")
+    return poses[..., :3, :].reshape(poses.shape[:-2] + (12,)).copy()
+
+
+def joints_to_pose(joints: ArrayLike) -> FloatArray:
+    """The floating hand's joint vectors ``(..., 12)`` -> hand poses ``(..., 4, 4)``."""
+    q = np.asarray(joints, dtype=np.float64)
+    if q.shape[-1:] != (12,):
+        raise ValueError(f"expected floating-hand joint vectors of 12 values (a hand pose), got shape {q.shape}")
+    out = np.zeros(q.shape[:-1] + (4, 4))
+    out[..., :3, :] = q.reshape(q.shape[:-1] + (3, 4))
+    out[..., 3, 3] = 1.0
+    return out
+
+
+#: The floating hand's home as a joint vector.
+FLOATING_READY = pose_to_joints(FLOATING_READY_POSE)
+
+
+class FloatingSolver:
+    """The floating hand's reachability (module docstring): the hand realises every pose; a pose
+    is refused where the hand would touch the table or an object."""
+
+    def __init__(self, hand: FloatingHand, params: ReachParams, stats: dict[str, int]) -> None:
+        self.hand = hand
+        self.params = params
+        self.stats = stats
+
+    def precheck(self, position: FloatArray, tcp_target: FloatArray) -> str | None:
+        """``"table_collision"`` when ``position`` is below the table top, else ``None``."""
+        if self.hand.scene.table_id is not None and float(position[2]) < 0.0:
+            return "table_collision"
+        return None
+
+    def collision(
+        self,
+        joints: ArrayLike,
+        fingers: float | None = None,
+        ignore: tuple[int, ...] = (),
+        margin: float | None = None,
+    ) -> str | None:
+        """``"table_collision"`` / ``"object_collision"`` when the hand at ``joints`` (fingers at
+        ``fingers``, default open) penetrates the table / an object not in ``ignore`` deeper than
+        ``margin`` (default ``params.collision_margin``), else ``None``. The hand stays at ``joints``."""
+        hand, client = self.hand, self.hand.client
+        margin = -(self.params.collision_margin if margin is None else margin)
+        hand.set_joints(joints, fingers=FINGER_OPEN if fingers is None else fingers)
+        table = hand.scene.table_id
+        touching = table is not None and table not in ignore
+        if touching and any(p[8] < margin for p in client.getClosestPoints(hand.body_id, table, 0.0)):
+            return "table_collision"
+        for placed in hand.scene.objects:
+            if placed.body_id in ignore:
+                continue
+            if any(p[8] < margin for p in client.getClosestPoints(hand.body_id, placed.body_id, 0.0)):
+                return "object_collision"
+        return None
+
+    def solve_tcp(self, tcp_target: ArrayLike, ignore: tuple[int, ...] = ()) -> Reach:
+        """The hand at ``tcp_target`` (exactly: zero errors), refused only by a collision."""
+        tcp_target = _as_pose(tcp_target)
+        hand = self.hand
+        joints = pose_to_joints(numerics.batched_matmul(tcp_target, invert_pose(hand.hand_to_tcp)))
+        saved = hand.joint_positions(), hand.finger_positions()
+        try:
+            reason = self.collision(joints, ignore=ignore) or "ok"
+        finally:
+            hand.set_joints(saved[0])
+            hand.set_finger_positions(saved[1])
+        return Reach(reason == "ok", reason, joints, 0.0, 0.0, hand.tcp_pose(joints), tcp_target)
+
+    def line(
+        self, joints: FloatArray, start: FloatArray, goal: FloatArray, step: float, partial: bool = False
+    ) -> FloatArray | None:
+        """The hand along the straight line of grasp poses from ``start`` to ``goal`` (start
+        excluded), a waypoint every ``step`` m: always reachable."""
+        distance = float(np.linalg.norm(goal[:3, 3] - start[:3, 3]))
+        steps = max(1, int(math.ceil(distance / step)))
+        path = []
+        for k in range(1, steps + 1):
+            pose = start.copy()
+            pose[:3, 3] = start[:3, 3] + (goal[:3, 3] - start[:3, 3]) * (k / steps)
+            path.append(pose_to_joints(self.hand.hand_from_grasp(pose)))
+        return np.array(path)
+
+    def joint_line(self, start: FloatArray, goal: FloatArray, step: float) -> FloatArray:
+        """The goal alone: the floating hand is put there, it does not travel."""
+        return np.asarray(goal, dtype=np.float64).reshape(1, 12).copy()
+
+
+class FloatingHand:
+    """The Panda hand as a free-flying robot with a wrist camera, in ``scene`` (module docstring).
+
+    Args:
+        scene: the world (the hand lives in its client).
+        camera_mount: hand -> camera (default the arm's :data:`~vpenv.robot.arm.CAMERA_MOUNT`).
+        intrinsics: wrist camera intrinsics (default :class:`CameraIntrinsics`).
+        visual: give the hand its visual meshes (renders and pictures see it when shown).
+        dynamic: a dynamic body held by the drive constraint (a grasp trial's hand,
+            :meth:`spawn`); else a static body (planning and rendering: nothing moves it).
+        ready: the home joint vector (default :data:`FLOATING_READY`).
+
+    The hand starts at ``ready`` with the fingers open.
+    """
+
+    name = "floating"
+    hand = PANDA_HAND
+    num_joints = 12
+    grasp_to_hand = GRASP_TO_HAND
+    hand_to_tcp = HAND_TO_TCP
+    finger_open = FINGER_OPEN
+    finger_links = (0, 1)
+    friction_links = (0, 1, -1)
+    joint_errors = False
+    max_force = MAX_FORCE
+
+    def __init__(
+        self,
+        scene: Scene,
+        camera_mount: ArrayLike | None = None,
+        intrinsics: CameraIntrinsics | None = None,
+        visual: bool = True,
+        dynamic: bool = False,
+        ready: ArrayLike | None = None,
+    ) -> None:
+        if not isinstance(scene, Scene):
+            raise TypeError(f"scene must be a Scene, got {type(scene).__name__}")
+        self.scene = scene
+        self.camera_mount = CAMERA_MOUNT.copy() if camera_mount is None else np.asarray(camera_mount, float).copy()
+        self.intrinsics = CameraIntrinsics() if intrinsics is None else intrinsics
+        self.ready = FLOATING_READY.copy() if ready is None else np.asarray(ready, dtype=np.float64).reshape(12).copy()
+        joints_to_pose(self.ready)  # a shape check
+        self.lower = np.full(12, -np.inf)
+        self.upper = np.full(12, np.inf)
+        self.dynamic = bool(dynamic)
+        self._com = make_pose(np.eye(3), [0.0, 0.0, HAND_COM_Z])  # hand frame -> base inertial frame
+        client = scene.client
+        meshes = urdf_path().parent / "meshes"
+        flip = Rotation.from_euler("z", math.pi).as_quat().tolist()  # the right finger's mesh is turned
+
+        def shapes(name: str, turned: bool) -> tuple[int, int]:
+            orientation = flip if turned else [0.0, 0.0, 0.0, 1.0]
+            col = client.createCollisionShape(
+                pybullet.GEOM_MESH, fileName=str(meshes / "collision" / name), collisionFrameOrientation=orientation
+            )
+            vis = -1
+            if visual:
+                vis = client.createVisualShape(
+                    pybullet.GEOM_MESH, fileName=str(meshes / "visual" / name), visualFrameOrientation=orientation
+                )
+            return col, vis
+
+        hand_col, hand_vis = shapes("hand.obj", False)
+        left_col, left_vis = shapes("finger.obj", False)
+        right_col, right_vis = shapes("finger.obj", True)
+        self.body_id = int(
+            client.createMultiBody(
+                baseMass=HAND_MASS if self.dynamic else 0.0,
+                baseCollisionShapeIndex=hand_col,
+                baseVisualShapeIndex=hand_vis,
+                basePosition=[0.0, 0.0, 0.0],
+                baseInertialFramePosition=[0.0, 0.0, HAND_COM_Z],
+                linkMasses=[FINGER_MASS, FINGER_MASS],
+                linkCollisionShapeIndices=[left_col, right_col],
+                linkVisualShapeIndices=[left_vis, right_vis],
+                linkPositions=[[0.0, 0.0, FINGER_Z], [0.0, 0.0, FINGER_Z]],
+                linkOrientations=[[0.0, 0.0, 0.0, 1.0]] * 2,
+                linkInertialFramePositions=[list(FINGER_COM), [FINGER_COM[0], -FINGER_COM[1], FINGER_COM[2]]],
+                linkInertialFrameOrientations=[[0.0, 0.0, 0.0, 1.0]] * 2,
+                linkParentIndices=[0, 0],
+                linkJointTypes=[pybullet.JOINT_PRISMATIC] * 2,
+                linkJointAxis=[[0.0, 1.0, 0.0], [0.0, -1.0, 0.0]],
+            )
+        )
+        for link in self.finger_links:
+            client.changeDynamics(self.body_id, link, jointLowerLimit=0.0, jointUpperLimit=FINGER_OPEN)
+        # the fingers move together, as on the arm
+        self.gear_id = client.createConstraint(
+            self.body_id, 0, self.body_id, 1, pybullet.JOINT_GEAR, [1, 0, 0], [0, 0, 0], [0, 0, 0]
+        )
+        client.changeConstraint(self.gear_id, gearRatio=-1, erp=0.1, maxForce=50)
+        self.drive_id: int | None = None
+        if self.dynamic:  # the hand frame held at a world pose (the constraint's child frame)
+            self.drive_id = client.createConstraint(
+                self.body_id,
+                -1,
+                -1,
+                -1,
+                pybullet.JOINT_FIXED,
+                [0.0, 0.0, 0.0],
+                [0.0, 0.0, -HAND_COM_Z],
+                [0.0, 0.0, 0.0],
+            )
+        self._visible = True
+        self.set_joints(self.ready, fingers=FINGER_OPEN)
+
+    # -- state -------------------------------------------------------------------------------
+    @property
+    def client(self):
+        return self.scene.client
+
+    def set_joints(self, joints: ArrayLike, fingers: float | None = None) -> None:
+        """Put the hand (kinematically, at rest) at the pose ``joints`` (12,) and, when given, each
+        finger at ``fingers`` (m); a dynamic hand's drive target goes with it."""
+        pose = joints_to_pose(np.asarray(joints, dtype=np.float64).reshape(12))
+        base = numerics.batched_matmul(pose, self._com)
+        quat = Rotation.from_matrix(base[:3, :3]).as_quat().tolist()
+        client = self.client
+        client.resetBasePositionAndOrientation(self.body_id, base[:3, 3].tolist(), quat)
+        if self.dynamic:
+            client.resetBaseVelocity(self.body_id, [0.0, 0.0, 0.0], [0.0, 0.0, 0.0])
+            self._target(pose)
+        if fingers is not None:
+            self.set_finger_positions([fingers, fingers])
+
+    def set_finger_positions(self, values: ArrayLike) -> None:
+        """Put each finger (kinematically) at its value of ``values`` (2,)."""
+        for j, value in zip(self.finger_links, np.asarray(values, dtype=np.float64).reshape(2)):
+            self.client.resetJointState(self.body_id, j, float(value))
+
+    def joint_positions(self) -> FloatArray:
+        """The hand pose the simulation holds now, as a joint vector (12,)."""
+        position, quat = self.client.getBasePositionAndOrientation(self.body_id)
+        base = make_pose(Rotation.from_quat(quat).as_matrix(), position)
+        return pose_to_joints(numerics.batched_matmul(base, invert_pose(self._com)))
+
+    def finger_positions(self) -> FloatArray:
+        """Each finger's travel from the centre now (2,), m."""
+        return np.array([s[0] for s in self.client.getJointStates(self.body_id, list(self.finger_links))])
+
+    def in_limits(self, joints: ArrayLike, tolerance: float = 1e-6) -> NDArray[np.bool_]:
+        """Every hand pose is within the floating hand's limits."""
+        q = np.asarray(joints, dtype=np.float64)
+        return np.ones(q.shape[:-1], dtype=bool)
+
+    # -- kinematics --------------------------------------------------------------------------
+    def hand_pose(self, joints: ArrayLike) -> FloatArray:
+        """The hand pose(s) of joint vector(s) ``(..., 12)``: the commanded pose itself."""
+        return joints_to_pose(joints)
+
+    def tcp_pose(self, joints: ArrayLike) -> FloatArray:
+        return numerics.batched_matmul(self.hand_pose(joints), HAND_TO_TCP)
+
+    def grasp_pose(self, joints: ArrayLike) -> FloatArray:
+        return numerics.batched_matmul(self.hand_pose(joints), invert_pose(GRASP_TO_HAND))
+
+    def camera_pose(self, joints: ArrayLike, mount: ArrayLike | None = None) -> FloatArray:
+        """World wrist-camera pose(s) (OpenCV frame); ``mount`` overrides :attr:`camera_mount`."""
+        mount = self.camera_mount if mount is None else np.asarray(mount, dtype=np.float64)
+        return numerics.batched_matmul(self.hand_pose(joints), mount)
+
+    def hand_from_grasp(self, grasp_poses: ArrayLike) -> FloatArray:
+        return hand_from_grasp(grasp_poses)
+
+    def true_joints(self, commanded: ArrayLike, errors=None) -> FloatArray:
+        """The commanded pose: the floating hand has no joints to err (module docstring)."""
+        return np.asarray(commanded, dtype=np.float64)
+
+    # -- reachability and trials -------------------------------------------------------------
+    def solver(self, params: ReachParams, stats: dict[str, int]) -> FloatingSolver:
+        return FloatingSolver(self, params, stats)
+
+    def spawn(self, scene: Scene) -> FloatingHand:
+        """A dynamic, constraint-driven copy in another world (a grasp trial's), no visual shapes."""
+        return type(self)(
+            scene,
+            camera_mount=self.camera_mount,
+            intrinsics=self.intrinsics,
+            visual=False,
+            dynamic=True,
+            ready=self.ready,
+        )
+
+    def _target(self, pose: FloatArray) -> None:
+        quat = Rotation.from_matrix(pose[:3, :3]).as_quat().tolist()
+        self.client.changeConstraint(
+            self.drive_id,
+            jointChildPivot=pose[:3, 3].tolist(),
+            jointChildFrameOrientation=quat,
+            maxForce=self.max_force,
+        )
+
+    def drive(
+        self,
+        joints: ArrayLike,
+        fingers: float | None = None,
+        finger_force: float = FINGER_FORCE,
+        finger_speed: float = FINGER_SPEED,
+        position_gain: float = 0.3,
+    ) -> None:
+        """The drive constraint's target to the pose ``joints`` (``position_gain`` is the arm's:
+        the constraint has none); the fingers, when given, towards ``fingers`` with
+        ``finger_force`` at ``finger_speed``. ``RuntimeError`` for a static hand."""
+        if self.drive_id is None:
+            raise RuntimeError("a static floating hand cannot be driven: spawn() a dynamic one")
+        self._target(joints_to_pose(np.asarray(joints, dtype=np.float64).reshape(12)))
+        if fingers is not None:
+            for j in self.finger_links:
+                self.client.setJointMotorControl2(
+                    self.body_id,
+                    j,
+                    pybullet.POSITION_CONTROL,
+                    targetPosition=float(fingers),
+                    force=finger_force,
+                    maxVelocity=finger_speed,
+                )
+
+    def link_pose(self, link: int) -> FloatArray:
+        """World pose of a link's frame (-1: the hand) in the simulation's current state."""
+        if link == -1:
+            return joints_to_pose(self.joint_positions())
+        state = self.client.getLinkState(self.body_id, link, computeForwardKinematics=True)
+        return make_pose(Rotation.from_quat(state[5]).as_matrix(), state[4])
+
+    # -- rendering ---------------------------------------------------------------------------
+    @property
+    def visible(self) -> bool:
+        return self._visible
+
+    def show(self, visible: bool) -> None:
+        """Make the hand visible to renders or not (TinyRenderer skips fully transparent links)."""
+        visible = bool(visible)
+        if visible == self._visible:
+            return
+        alpha = 1.0 if visible else 0.0
+        for link in (-1, *self.finger_links):
+            self.client.changeVisualShape(self.body_id, link, rgbaColor=[1.0, 1.0, 1.0, alpha])
+        self._visible = visible
+
+    @contextlib.contextmanager
+    def hidden(self) -> Iterator[None]:
+        """Within the block the hand is invisible to renders; then as before."""
+        previous = self._visible
+        self.show(False)
+        try:
+            yield
+        finally:
+            self.show(previous)
+
+    def remove(self) -> None:
+        """Take the hand out of the scene (no-op when the scene is closed)."""
+        if not self.scene.is_closed:
+            with contextlib.suppress(pybullet.error):
+                if self.drive_id is not None:
+                    self.client.removeConstraint(self.drive_id)
+                self.client.removeConstraint(self.gear_id)
+                self.client.removeBody(self.body_id)
+
+
+__all__ = [
+    "FLOATING_READY",
+    "FLOATING_READY_POSE",
+    "MAX_FORCE",
+    "FloatingHand",
+    "FloatingSolver",
+    "joints_to_pose",
+    "pose_to_joints",
+]
