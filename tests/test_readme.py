@@ -92,3 +92,50 @@ def test_the_pages_the_readme_links_exist():
     assert links
     missing = [link for link in links if not (ROOT / link).exists()]
     assert not missing, f"README links to missing pages: {missing}"
+
+
+ARCHITECTURE = (ROOT / "docs" / "ARCHITECTURE.md").read_text(encoding="utf-8")
+
+
+def _modules() -> list[pathlib.Path]:
+    """The package's public modules and subpackages (no ``_private``, ``__init__``, assets or configs)."""
+    package = ROOT / "vpenv"
+    found = []
+    for path in sorted(package.rglob("*")):
+        parts = path.relative_to(package).parts
+        if any(part.startswith(("_", ".")) or part in ("assets", "configs") for part in parts):
+            continue
+        if (path.suffix == ".py") or (path.is_dir() and (path / "__init__.py").exists()):
+            found.append(path.relative_to(ROOT))
+    return found
+
+
+def test_the_architecture_map_names_every_module():
+    missing = []
+    for path in _modules():
+        if len(path.parts) == 2:  # vpenv/x.py or vpenv/x: by its path
+            shown = f"vpenv/{path.stem}" in ARCHITECTURE or f"vpenv.{path.stem}" in ARCHITECTURE
+        else:  # a submodule: by its name (a command's or benchmark's also by its hyphenated name)
+            names = {path.stem, path.stem.replace("_", "-")}
+            shown = any(re.search(rf"\b{re.escape(name)}\b", ARCHITECTURE) for name in names)
+        if not shown:
+            missing.append(str(path))
+    assert not missing, f"docs/ARCHITECTURE.md does not map {missing}"
+
+
+def test_the_architecture_layers_are_the_import_contracts():
+    import tomllib
+
+    layers = tomllib.loads((ROOT / "pyproject.toml").read_text(encoding="utf-8"))["tool"]["importlinter"]
+    contract = next(c for c in layers["contracts"] if c["type"] == "layers")
+    declared = {name.strip("() ") for layer in contract["layers"] for name in re.split(r"[|:]", layer)}
+    block = ARCHITECTURE.split("## Import layers", 1)[1].split("```")[1]
+    shown = set(re.findall(r"vpenv\.[a-z_]+", block))
+    assert declared == shown, f"declared only: {declared - shown}; drawn only: {shown - declared}"
+
+
+def test_the_architecture_lists_every_benchmark():
+    bench = ROOT / "vpenv" / "bench"
+    names = [re.search(r'^NAME = "([^"]+)"', p.read_text(encoding="utf-8"), re.M) for p in bench.glob("[a-z]*.py")]
+    missing = [m.group(1) for m in names if m and f"`{m.group(1)}`" not in ARCHITECTURE]
+    assert not missing, f"docs/ARCHITECTURE.md does not list the benchmarks {missing}"
