@@ -73,16 +73,16 @@ def with_families(record: dict[str, Any], families: Mapping[str, str]) -> dict[s
 
 def pool_summary(config: ClutterConfig, opening: float | None = None) -> dict[str, Any]:
     """The pool ``config`` names (:func:`vpenv.clutter.rounds.make_pool`) and how much of it fits
-    the hand: ``objects``, ``opening`` (m; default the Panda's), ``fit`` (objects whose
+    the hand: ``objects``, ``opening`` (m; default the robot's hand's), ``fit`` (objects whose
     :func:`~vpenv.sim.pile.middle_extent` is at most the opening: graspable across however they
     land), ``too_wide`` (the others' names) and ``families`` (objects per category). Raises the
     pool's ``ValueError`` (an object set that cannot be loaded, an empty split) and one when the
     pool has fewer objects than a pile."""
     from vpenv.clutter.rounds import make_pool
-    from vpenv.robot import PANDA_HAND
+    from vpenv.robot import robot_hand
     from vpenv.sim.pile import middle_extent
 
-    width = PANDA_HAND.max_aperture if opening is None else float(opening)
+    width = robot_hand(config.robot).max_aperture if opening is None else float(opening)
     pool = make_pool(config)
     if len(pool) < config.num_objects:
         raise ValueError(
