@@ -53,9 +53,10 @@ def test_import_contracts_are_declared():
     assert len(layers) == 1
     flat = [part.strip(" ()") for layer in layers[0]["layers"] for part in re.split(r"[|:]", layer)]
     order = ["vpenv.cli", "vpenv.training", "vpenv.policies", "vpenv.envs", "vpenv.maps"]
-    order += ["vpenv.perception", "vpenv.grasp", "vpenv.sim", "vpenv.geometry"]
+    order += ["vpenv.perception", "vpenv.grasp", "vpenv.sim", "vpenv.geometry", "vpenv.execution"]
     positions = [flat.index(name) for name in order]
     assert positions == sorted(positions), "layers out of the documented order (docs/ARCHITECTURE.md)"
+    assert "vpenv.execution" in layers[0]["layers"], "the execution engine is a layer of its own"
     forbidden = {c["name"]: c for c in contracts if c["type"] == "forbidden"}
     env = forbidden["the env knows no policy"]
     assert env["source_modules"] == ["vpenv.envs"] and env["forbidden_modules"] == ["vpenv.policies"]
