@@ -233,6 +233,7 @@ def measure_pile(item: tuple[int, PilePrecisionConfig]) -> dict[str, Any]:
                     reason=false_reason(details),
                     score=None if state.score is None else float(state.score),
                     object=objects[between].model.name if between >= 0 else "",
+                    grasp=pose.tolist(),  # the grasp in the world (true) frame
                 )
     finally:
         world.close()
