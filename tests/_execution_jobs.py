@@ -19,6 +19,24 @@ def add_offset(x: int) -> tuple[int, int]:
     return x + _STATE["offset"], os.getpid()
 
 
+class OffsetCounter:
+    """A job's per-process state handed to its work function (``pass_state``): an offset, the
+    items it has run, and (in this process) a list that :meth:`close` appends that count to."""
+
+    def __init__(self, offset: int, closed: list[int] | None = None) -> None:
+        self.offset, self.done, self.closed = offset, 0, closed
+
+    def close(self) -> None:
+        if self.closed is not None:
+            self.closed.append(self.done)
+
+
+def counted_offset(state: OffsetCounter, x: int) -> tuple[int, int, int]:
+    """``(x + offset, pid, how many items this process's state has run, this one included)``."""
+    state.done += 1
+    return x + state.offset, os.getpid(), state.done
+
+
 def node_after_a_second(x: int) -> str:
     """The Ray node that ran the item (each item holds its CPU for a second)."""
     import ray

@@ -12,7 +12,16 @@ from pathlib import Path
 
 import pytest
 from _env_helpers import SMALL
-from _execution_jobs import add_offset, exit_always, fail_on_three, init_offset, init_that_fails, node_after_a_second
+from _execution_jobs import (
+    OffsetCounter,
+    add_offset,
+    counted_offset,
+    exit_always,
+    fail_on_three,
+    init_offset,
+    init_that_fails,
+    node_after_a_second,
+)
 from _maps_helpers import TINY_BUILD
 
 from vpenv.cli import main
@@ -89,6 +98,28 @@ def test_local_engine_runs_init_once_per_process_and_keeps_input_order():
     pool = LocalEngine(2).map(add_offset, items, init=init_offset, initargs=(10,), progress=done.append)
     assert [r for r, _ in pool] == [10 + x for x in items]
     assert os.getpid() not in {p for _, p in pool} and sum(done) == len(items)
+
+
+def _runs_per_process(results) -> dict[int, list[int]]:
+    """pid -> the state's item counts, in item order."""
+    runs: dict[int, list[int]] = {}
+    for _, pid, count in results:
+        runs.setdefault(pid, []).append(count)
+    return runs
+
+
+def test_init_state_goes_to_the_work_function_once_per_process_and_is_closed_here():
+    items = list(range(7))
+    closed: list[int] = []
+    here = LocalEngine(1).map(counted_offset, items, init=OffsetCounter, initargs=(100, closed), pass_state=True)
+    assert here == [(100 + x, os.getpid(), x + 1) for x in items]
+    assert closed == [len(items)]  # the engine closed the state it built in this process, once
+    pool = LocalEngine(2).map(counted_offset, items, init=OffsetCounter, initargs=(10,), pass_state=True)
+    assert [r for r, _, _ in pool] == [10 + x for x in items]
+    runs = _runs_per_process(pool)
+    assert os.getpid() not in runs and all(counts == list(range(1, len(counts) + 1)) for counts in runs.values())
+    with pytest.raises(ValueError, match="pass_state=True needs an init"):
+        LocalEngine(1).map(counted_offset, items, pass_state=True)
 
 
 def test_local_pool_replaces_a_worker_that_dies_and_gives_the_same_results(tmp_path):
@@ -209,6 +240,15 @@ def test_ray_engine_keeps_input_order_in_batches_and_reraises(ray_local):
         engine.map(fail_on_three, range(5))
     engine.close()
     assert ray_local.is_initialized()  # an instance the engine did not start stays up
+
+
+def test_ray_workers_hand_their_init_state_to_the_work_function_and_build_it_anew_per_map(ray_local):
+    engine = make_engine("ray", workers=2)
+    for offset in (10, 20):  # the second map's workers start from a fresh state
+        out = engine.map(counted_offset, range(6), init=OffsetCounter, initargs=(offset,), pass_state=True, chunk=2)
+        assert [r for r, _, _ in out] == [offset + x for x in range(6)]
+        assert all(counts == list(range(1, len(counts) + 1)) for counts in _runs_per_process(out).values())
+    engine.close()
 
 
 def test_maps_build_same_on_ray_with_two_workers_and_a_worker_that_dies(ray_local, local_build, tmp_path):

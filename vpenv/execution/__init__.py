@@ -5,15 +5,17 @@ Every batch job of vpenv (``maps build``, ``detector generate``, ``replay build`
 :class:`Engine`::
 
     with make_engine("ray", workers=4, address="auto") as engine:
-        results = engine.map(work, items, init=start_worker, initargs=(config,), chunk=4)
+        results = engine.map(work, items, init=start_worker, initargs=(config,), pass_state=True, chunk=4)
 
 ``results`` is in the order of ``items`` whatever the engine, the number of workers or the
 order in which items finish, so a job's output does not depend on how it was run.
 
 * ``work(item)`` is a module-level function of the job returning a picklable result;
 * ``init(*initargs)`` (optional, module-level) builds the job's per-process state (an env, a
-  collector) once per worker process, before its first item; the state lives in the job's
-  module, not here. Each call of ``map`` runs ``init`` anew in every process it uses.
+  collector) once per worker process, before its first item, and returns it; with
+  ``pass_state=True`` the engine hands it to the work function, ``work(state, item)``, so the job
+  keeps no state of its own (the engine closes it, ``state.close()``, when it is done with it in a
+  process that lives on). Each call of ``map`` runs ``init`` anew in every process it uses.
 
 Engines:
 

@@ -7,6 +7,7 @@ Nothing in :mod:`vpenv.execution` imports the rest of vpenv: the layer sits belo
 
 from __future__ import annotations
 
+import functools
 import math
 import os
 import sys
@@ -42,19 +43,26 @@ class Engine:
         fn: Callable[[Any], Any],
         items: Iterable[Any],
         *,
-        init: Callable[..., None] | None = None,
+        init: Callable[..., Any] | None = None,
         initargs: Sequence[Any] = (),
+        pass_state: bool = False,
         chunk: int = 1,
         progress: Callable[[int], None] | None = None,
         stop: Callable[[], bool] | None = None,
     ) -> Iterator[Any]:
-        """Results of ``fn(item)``, yielded in the order of ``items``.
+        """Results of ``fn(item)`` (``fn(state, item)`` with ``pass_state``), yielded in the order
+        of ``items``.
 
         Args:
             fn: module-level function of one item.
             items: the work items (picklable).
             init: module-level function called with ``initargs`` in every process that runs
                 items, before its first one.
+            pass_state: hand what ``init`` returned (the process's state: an env, a collector)
+                to ``fn`` as its first argument. When the engine is done with a state in a
+                process that lives on (this process; a Ray worker that starts another ``map``),
+                it calls the state's ``close()``, if it has one; a pool worker's state ends
+                with its process.
             chunk: items per Ray task (a task should last seconds); the local pool sends items
                 one at a time. Lowered so that every worker gets some.
             progress: called with the number of items finished, as they finish.
@@ -94,13 +102,31 @@ def single_thread() -> int | None:
     return threads
 
 
-def start_worker(init: Callable[..., None] | None, initargs: Sequence[Any]) -> None:
-    """First thing in a worker process: one OpenMP and torch thread, then the job's ``init``."""
+def start_worker(init: Callable[..., Any] | None, initargs: Sequence[Any]) -> Any:
+    """First thing in a worker process: one OpenMP and torch thread, then the job's ``init``;
+    what ``init`` returned (the process's state, ``None`` without ``init``)."""
     os.environ["OMP_NUM_THREADS"] = "1"  # torch imported from now on starts with one thread
     if "torch" in sys.modules:
         single_thread()
-    if init is not None:
-        init(*initargs)
+    return init(*initargs) if init is not None else None
+
+
+def check_state(init: Callable[..., Any] | None, pass_state: bool) -> None:
+    """``pass_state`` needs an ``init`` that builds the state."""
+    if pass_state and init is None:
+        raise ValueError("pass_state=True needs an init that returns the state")
+
+
+def bind_state(fn: Callable[..., Any], state: Any, pass_state: bool) -> Callable[[Any], Any]:
+    """The function of one item: ``fn`` itself, or with ``pass_state`` ``fn`` holding ``state``."""
+    return functools.partial(fn, state) if pass_state else fn
+
+
+def close_state(state: Any) -> None:
+    """Call ``state.close()`` where the state has one (an env, a session)."""
+    close = getattr(state, "close", None)
+    if callable(close):
+        close()
 
 
 def run_in_order(

@@ -11,7 +11,10 @@ from typing import Any
 from vpenv.execution.engine import (
     CRASH_ONCE_ENV,
     Engine,
+    bind_state,
+    check_state,
     check_workers,
+    close_state,
     maybe_crash,
     run_in_order,
     single_thread,
@@ -36,11 +39,13 @@ def _die_with_parent() -> None:
         os._exit(1)
 
 
-#: In a local pool worker: the exception the job's ``init`` raised, for its tasks to re-raise.
-_POOL_INIT_ERROR: dict[str, Exception] = {}
+#: In a local pool worker process: what the job's ``init`` returned (``"state"``, for its tasks
+#: to hand to the work function) or the exception it raised (``"error"``, for them to re-raise).
+#: A pool worker lives for one ``map`` call, so this is the state of that call alone.
+_POOL_WORKER: dict[str, Any] = {}
 
 
-def _start_pool_worker(init: Callable[..., None] | None, initargs: Sequence[Any]) -> None:
+def _start_pool_worker(init: Callable[..., Any] | None, initargs: Sequence[Any]) -> None:
     """First thing in a local pool worker: die with the job's process, then :func:`start_worker`.
 
     An exception of the job's ``init`` is kept and raised by this worker's tasks, so the job
@@ -48,16 +53,17 @@ def _start_pool_worker(init: Callable[..., None] | None, initargs: Sequence[Any]
     be retried)."""
     _die_with_parent()
     try:
-        start_worker(init, initargs)
+        _POOL_WORKER["state"] = start_worker(init, initargs)
     except Exception as exc:  # re-raised, as itself, by every task of this worker
-        _POOL_INIT_ERROR["error"] = exc
+        _POOL_WORKER["error"] = exc
 
 
-def _pool_task(fn: Callable[[Any], Any], item: Any, crash_once: str | None) -> Any:
-    """Body of one local pool task: ``fn(item)`` (then the injected fault, if one is armed)."""
-    if "error" in _POOL_INIT_ERROR:
-        raise _POOL_INIT_ERROR["error"]
-    result = fn(item)
+def _pool_task(fn: Callable[..., Any], item: Any, crash_once: str | None, pass_state: bool = False) -> Any:
+    """Body of one local pool task: ``fn(item)``, or ``fn(state, item)`` with ``pass_state`` (then
+    the injected fault, if one is armed)."""
+    if "error" in _POOL_WORKER:
+        raise _POOL_WORKER["error"]
+    result = bind_state(fn, _POOL_WORKER.get("state"), pass_state)(item)
     maybe_crash(crash_once)
     return result
 
@@ -101,13 +107,14 @@ class LocalEngine(Engine):
     def in_process(self) -> bool:
         return self._workers == 1
 
-    def imap(self, fn, items, *, init=None, initargs=(), chunk=1, progress=None, stop=None):
+    def imap(self, fn, items, *, init=None, initargs=(), pass_state=False, chunk=1, progress=None, stop=None):
         items = list(items)
         split_batches(items, chunk, self._workers)  # validates chunk
+        check_state(init, pass_state)
         if not items:
             return
         if self._workers == 1:
-            yield from self._here(fn, items, init, initargs, progress, stop)
+            yield from self._here(fn, items, init, initargs, pass_state, progress, stop)
             return
         import multiprocessing as mp
         from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
@@ -127,7 +134,7 @@ class LocalEngine(Engine):
         def start(task: _PoolTask) -> None:
             while True:
                 try:
-                    task.future = state["pool"].submit(_pool_task, fn, items[task.index], self.crash_once)
+                    task.future = state["pool"].submit(_pool_task, fn, items[task.index], self.crash_once, pass_state)
                 except BrokenProcessPool as exc:  # a worker died since the last result: the pool takes no more
                     restart(exc)  # moves every live task; this one (maybe not live yet) goes next
                     continue
@@ -183,19 +190,22 @@ class LocalEngine(Engine):
             state["pool"].shutdown(wait=True, cancel_futures=True)
 
     @staticmethod
-    def _here(fn, items, init, initargs, progress, stop):
+    def _here(fn, items, init, initargs, pass_state, progress, stop):
         threads = single_thread()  # the arithmetic of the one-threaded workers
+        state = None
         try:
-            if init is not None:
-                init(*initargs)
+            state = init(*initargs) if init is not None else None
+            work = bind_state(fn, state, pass_state)
             for i, item in enumerate(items):
                 if i and stop is not None and stop():
                     return
-                out = fn(item)
+                out = work(item)
                 if progress is not None:
                     progress(1)
                 yield out
         finally:
+            if pass_state:  # this process lives on: the engine is done with the state
+                close_state(state)
             if threads is not None:
                 import torch
 

@@ -10,7 +10,10 @@ from typing import Any
 from vpenv.execution.engine import (
     CRASH_ONCE_ENV,
     Engine,
+    bind_state,
+    check_state,
     check_workers,
+    close_state,
     maybe_crash,
     run_in_order,
     split_batches,
@@ -20,17 +23,24 @@ from vpenv.execution.engine import (
 #: What to install for ``--engine ray``.
 RAY_INSTALL = 'pip install "vpenv[ray]"'
 
-#: In a Ray worker process: the ``map`` call whose ``init`` already ran here.
-_STARTED: dict[str, str] = {}
+#: In a Ray worker process: the ``map`` call whose ``init`` already ran here (``"key"``) and the
+#: state it returned (``"state"``, with ``pass_state``). A Ray worker outlives a ``map`` call: the
+#: next call's first task here closes the previous state.
+_STARTED: dict[str, Any] = {}
 
 
 def _ray_task(job: tuple, key: str, items: list[Any], crash_once: str | None) -> list[Any]:
     """Body of one Ray task: start the job in this worker process (once per ``map`` call), run ``items``."""
-    fn, init, initargs = job
+    fn, init, initargs, pass_state = job
     if _STARTED.get("key") != key:
-        start_worker(init, initargs)
+        _STARTED.pop("key", None)
+        close_state(_STARTED.pop("state", None))  # a previous call's state (pass_state)
+        state = start_worker(init, initargs)
+        if pass_state:
+            _STARTED["state"] = state
         _STARTED["key"] = key
-    results = [fn(item) for item in items]
+    work = bind_state(fn, _STARTED.get("state"), pass_state)
+    results = [work(item) for item in items]
     maybe_crash(crash_once)  # the injected fault: the worker dies with its work done but not returned
     return results
 
@@ -99,15 +109,16 @@ class RayEngine(Engine):
         self._connect()
         return max(1, int(self._ray.cluster_resources().get("CPU", 1)))
 
-    def imap(self, fn, items, *, init=None, initargs=(), chunk=1, progress=None, stop=None):
+    def imap(self, fn, items, *, init=None, initargs=(), pass_state=False, chunk=1, progress=None, stop=None):
         items = list(items)
+        check_state(init, pass_state)
         workers = self.workers
         batches = split_batches(items, chunk, workers)
         if not batches:
             return
         self._connect()
         ray = self._ray
-        job = ray.put((fn, init, tuple(initargs)))
+        job = ray.put((fn, init, tuple(initargs), bool(pass_state)))
         key = uuid.uuid4().hex
 
         def wait_any(handles):
