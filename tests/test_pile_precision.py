@@ -74,7 +74,14 @@ def test_held_out_piles_are_made_of_test_objects():
 def test_summary_of_records():
     views = [
         {"view": 1, "looked": True, "chosen": True, "label": True, "reason": "true"},
-        {"view": 1, "looked": True, "chosen": True, "label": False, "reason": "collision"},
+        {
+            "view": 1,
+            "looked": True,
+            "chosen": True,
+            "label": False,
+            "reason": "collision",
+            "collides_with": "neighbour",
+        },
         {"view": 2, "looked": True, "chosen": False},
         {"view": 3, "looked": False},
         {"view": 3, "looked": True, "chosen": True, "label": True, "reason": "true"},
@@ -82,7 +89,7 @@ def test_summary_of_records():
     result = summarise([{"views": views}])
     assert result["per_view"]["1"] | {"reasons": None} == {
         "attempts": 2, "looked": 2, "n": 2, "true": 1, "precision": 0.5,
-        "ci95": list(wilson_ci95(1, 2)), "reasons": None,
+        "ci95": list(wilson_ci95(1, 2)), "reasons": None, "collisions_with_neighbour": 1,
     }  # fmt: skip
     assert result["per_view"]["1"]["reasons"]["collision"] == 1
     assert result["per_view"]["2"]["n"] == 0 and result["per_view"]["2"]["precision"] is None

@@ -24,7 +24,9 @@ grasp a view chose is labelled by :class:`~vpenv.grasp.clutter_truth.ClutterGrou
 pile with the detector's hand: true when it touches no object nor the table and closes on one
 object only, with an antipodal grasp of it. Precision per view kind and overall (the kinds
 pooled) with Wilson 95 % intervals (:func:`vpenv.proportion.wilson_ci95`); a view that chose
-nothing counts in ``views`` but not in ``n``.
+nothing counts in ``attempts`` / ``looked`` but not in ``n``. The false choices are broken down
+by :func:`false_reason`, and ``collisions_with_neighbour`` counts those whose hand hits another
+object than the one between its fingers.
 
 Pile ``p`` is poured from ``SeedSequence([seed, PILE_STREAM, p])`` and attempt ``a`` draws from
 ``default_rng([seed, PILE_STREAM, p, a])``; the piles are the work items of an engine, so the
@@ -227,12 +229,14 @@ def measure_pile(item: tuple[int, PilePrecisionConfig]) -> dict[str, Any]:
                     continue
                 pose = world.errors.true_pose(world.arm, state.grasp_view.joints, state.grasp)
                 details = truth.label_details(GraspSet(pose[None], np.zeros(1)))
-                between = int(details.between[0])
+                between, colliding = int(details.between[0]), int(details.colliding[0])
                 record.update(
                     label=bool(details.label[0]),
                     reason=false_reason(details),
                     score=None if state.score is None else float(state.score),
                     object=objects[between].model.name if between >= 0 else "",
+                    # the object the hand collides with: the one between its fingers or a neighbour
+                    collides_with="" if colliding < 0 else ("target" if colliding == between else "neighbour"),
                     grasp=pose.tolist(),  # the grasp in the world (true) frame
                 )
     finally:
@@ -264,6 +268,7 @@ def summarise(piles: list[dict[str, Any]]) -> dict[str, Any]:
             "looked": sum(1 for v in taken if v["looked"]),
             **_proportion(sum(1 for v in chosen if v["label"]), len(chosen)),
             "reasons": reasons,
+            "collisions_with_neighbour": sum(1 for v in chosen if v.get("collides_with") == "neighbour"),
         }
     n = sum(v["n"] for v in per_view.values())
     k = sum(v["true"] for v in per_view.values())
