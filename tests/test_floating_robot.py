@@ -69,7 +69,8 @@ def test_joint_vector_is_the_hand_pose_exactly(hand):
 
 
 def test_the_hand_in_the_simulation_is_the_arms_hand(scene, hand):
-    """Put at the arm's hand pose, the floating hand's frame and fingers are the arm's links."""
+    """Put at the arm's hand pose, the floating hand's frame and fingers are the arm's links, with
+    the arm's dynamics."""
     arm = PandaArm(scene)
     try:
         arm.set_joints(READY, fingers=0.03)
@@ -78,6 +79,11 @@ def test_the_hand_in_the_simulation_is_the_arms_hand(scene, hand):
         for arm_link, hand_link in zip(FINGER_JOINTS, hand.finger_links):
             np.testing.assert_allclose(hand.link_pose(hand_link), arm.link_pose(arm_link), atol=1e-7)
         np.testing.assert_allclose(hand.finger_positions(), [0.03, 0.03])
+        # the trial's copy has the arm's links: masses, inertia, frictions, the fingers' contacts, margins
+        client, trial = scene.client, hand.spawn(scene)
+        for arm_link, hand_link in zip((8, *FINGER_JOINTS), (-1, *trial.finger_links)):
+            assert client.getDynamicsInfo(arm.body_id, arm_link) == client.getDynamicsInfo(trial.body_id, hand_link)
+        trial.remove()
     finally:
         arm.remove()
         hand.set_joints(hand.ready, fingers=hand.finger_open)

@@ -4,10 +4,12 @@ VGN (Breyer et al. 2020) and GIGA (Jiang et al. 2021) evaluate grasps with a fre
 whatever pose a grasp asks for, the hand is put there. :class:`FloatingHand` is that robot for
 vpenv, a :class:`~vpenv.robot.protocol.Robot` beside :class:`~vpenv.robot.PandaArm`:
 
-* **The body:** the Panda hand and its two fingers, built from the Panda URDF's hand links
-  (pybullet_data ships no separate hand URDF): ``panda_hand``'s collision and visual meshes,
-  0.81 kg with its centre of mass 0.04 m along hand z; the fingers' meshes on prismatic joints
-  at hand z 0.0584 (0-0.04 m each, 0.1 kg), coupled by a gear constraint as on the arm. The
+* **The body:** the Panda hand and its two fingers: pybullet_data ships no separate hand URDF,
+  so the package writes one at run time (:func:`hand_urdf_text`, into the temporary folder) from
+  the Panda URDF's hand and finger links and joints as they are (``panda_hand`` 0.81 kg with its
+  centre of mass 0.04 m along hand z; the fingers on prismatic joints at hand z 0.0584, 0-0.04 m
+  each, 0.1 kg, with the URDF's finger contact parameters), so the hand meets objects as the
+  arm's does; the fingers are coupled by a gear constraint as on the arm. The
   hand frame, the grasp frame, the TCP and the wrist camera mount are the arm's
   (:data:`~vpenv.robot.arm.GRASP_TO_HAND`, :data:`~vpenv.robot.arm.HAND_TO_TCP`,
   :data:`~vpenv.robot.arm.CAMERA_MOUNT`), so a view or a grasp is the same pose for either robot.
@@ -34,8 +36,15 @@ vpenv, a :class:`~vpenv.robot.protocol.Robot` beside :class:`~vpenv.robot.PandaA
 from __future__ import annotations
 
 import contextlib
+import copy
+import hashlib
 import math
+import os
+import tempfile
+import xml.etree.ElementTree as ET
 from collections.abc import Iterator
+from functools import cache
+from pathlib import Path
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -60,13 +69,12 @@ from vpenv.sim.scene import Scene
 
 FloatArray = NDArray[np.float64]
 
-#: ``panda_hand``'s mass (kg) and centre of mass along hand z (m), from the URDF.
-HAND_MASS = 0.81
+#: The Panda URDF's links and joints the floating hand is made of.
+HAND_LINKS = ("panda_hand", "panda_leftfinger", "panda_rightfinger")
+HAND_JOINTS = ("panda_finger_joint1", "panda_finger_joint2")
+#: ``panda_hand``'s centre of mass along hand z (m), from the URDF: PyBullet places and reports a
+#: free body by its centre of mass.
 HAND_COM_Z = 0.04
-#: Each finger's mass (kg), centre of mass in its link frame (m), joint origin along hand z (m).
-FINGER_MASS = 0.1
-FINGER_COM = (0.0, 0.01, 0.02)
-FINGER_Z = 0.0584
 #: The floating hand's home: 0.6 m above the table centre, pointing straight down.
 FLOATING_READY_POSE = make_pose(np.array([[1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, -1.0]]), [0.0, 0.0, 0.6])
 #: The drive constraint's force limit (N): VGN's.
@@ -95,6 +103,45 @@ def joints_to_pose(joints: ArrayLike) -> FloatArray:
 
 #: The floating hand's home as a joint vector.
 FLOATING_READY = pose_to_joints(FLOATING_READY_POSE)
+
+
+def hand_urdf_text() -> str:
+    """The floating hand's URDF: the Panda URDF's :data:`HAND_LINKS` and :data:`HAND_JOINTS` as
+    they are there (masses, centres of mass, meshes, the fingers' contact parameters), the meshes
+    named by absolute path, ``panda_hand`` the root."""
+    source = urdf_path()
+    root = ET.parse(source).getroot()
+    robot = ET.Element("robot", name="panda_floating_hand")
+    colour = next((m for m in root.iter("material") if m.find("color") is not None), None)
+    if colour is not None:  # the shared material, defined once in the source (on a link left out)
+        robot.append(copy.deepcopy(colour))
+    links = {link.get("name"): link for link in root.findall("link")}
+    joints = {joint.get("name"): joint for joint in root.findall("joint")}
+    for name in HAND_LINKS:
+        link = copy.deepcopy(links[name])
+        for material in link.iter("material"):
+            for child in list(material):
+                material.remove(child)
+        for mesh in link.iter("mesh"):
+            mesh.set("filename", str(source.parent / mesh.get("filename").removeprefix("package://")))
+        robot.append(link)
+    for name in HAND_JOINTS:
+        robot.append(copy.deepcopy(joints[name]))
+    return ET.tostring(robot, encoding="unicode")
+
+
+@cache
+def hand_urdf_path() -> Path:
+    """Where :func:`hand_urdf_text` is written for PyBullet (the temporary folder, one name per
+    content, written atomically once: PyBullet keeps every file name it loads, so every load in a
+    process uses this one)."""
+    text = hand_urdf_text()
+    path = Path(tempfile.gettempdir()) / f"vpenv-floating-hand-{hashlib.sha256(text.encode()).hexdigest()[:16]}.urdf"
+    if not path.is_file() or path.read_text() != text:
+        partial = path.with_name(f"{path.name}.{os.getpid()}.part")
+        partial.write_text(text)
+        os.replace(partial, path)
+    return path
 
 
 class FloatingSolver:
@@ -215,45 +262,16 @@ class FloatingHand:
         self.dynamic = bool(dynamic)
         self._com = make_pose(np.eye(3), [0.0, 0.0, HAND_COM_Z])  # hand frame -> base inertial frame
         client = scene.client
-        meshes = urdf_path().parent / "meshes"
-        flip = Rotation.from_euler("z", math.pi).as_quat().tolist()  # the right finger's mesh is turned
-
-        def shapes(name: str, turned: bool) -> tuple[int, int]:
-            orientation = flip if turned else [0.0, 0.0, 0.0, 1.0]
-            col = client.createCollisionShape(
-                pybullet.GEOM_MESH, fileName=str(meshes / "collision" / name), collisionFrameOrientation=orientation
-            )
-            vis = -1
-            if visual:
-                vis = client.createVisualShape(
-                    pybullet.GEOM_MESH, fileName=str(meshes / "visual" / name), visualFrameOrientation=orientation
-                )
-            return col, vis
-
-        hand_col, hand_vis = shapes("hand.obj", False)
-        left_col, left_vis = shapes("finger.obj", False)
-        right_col, right_vis = shapes("finger.obj", True)
         self.body_id = int(
-            client.createMultiBody(
-                baseMass=HAND_MASS if self.dynamic else 0.0,
-                baseCollisionShapeIndex=hand_col,
-                baseVisualShapeIndex=hand_vis,
-                basePosition=[0.0, 0.0, 0.0],
-                baseInertialFramePosition=[0.0, 0.0, HAND_COM_Z],
-                linkMasses=[FINGER_MASS, FINGER_MASS],
-                linkCollisionShapeIndices=[left_col, right_col],
-                linkVisualShapeIndices=[left_vis, right_vis],
-                linkPositions=[[0.0, 0.0, FINGER_Z], [0.0, 0.0, FINGER_Z]],
-                linkOrientations=[[0.0, 0.0, 0.0, 1.0]] * 2,
-                linkInertialFramePositions=[list(FINGER_COM), [FINGER_COM[0], -FINGER_COM[1], FINGER_COM[2]]],
-                linkInertialFrameOrientations=[[0.0, 0.0, 0.0, 1.0]] * 2,
-                linkParentIndices=[0, 0],
-                linkJointTypes=[pybullet.JOINT_PRISMATIC] * 2,
-                linkJointAxis=[[0.0, 1.0, 0.0], [0.0, -1.0, 0.0]],
+            client.loadURDF(
+                str(hand_urdf_path()),
+                useFixedBase=not self.dynamic,
+                flags=0 if visual else pybullet.URDF_IGNORE_VISUAL_SHAPES,
             )
         )
-        for link in self.finger_links:
-            client.changeDynamics(self.body_id, link, jointLowerLimit=0.0, jointUpperLimit=FINGER_OPEN)
+        names = [client.getJointInfo(self.body_id, j)[1].decode() for j in range(client.getNumJoints(self.body_id))]
+        if names != list(HAND_JOINTS):
+            raise RuntimeError(f"unexpected joint layout of the floating hand: {names}")
         # the fingers move together, as on the arm
         self.gear_id = client.createConstraint(
             self.body_id, 0, self.body_id, 1, pybullet.JOINT_GEAR, [1, 0, 0], [0, 0, 0], [0, 0, 0]
