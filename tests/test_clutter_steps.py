@@ -69,6 +69,33 @@ def test_each_step_kind_has_its_own_params_from_the_experiments():
         FirstParams(mode="side")
 
 
+def test_view_2_and_3_have_a_variant_each_and_the_paper_s_by_name():
+    """``smart`` ranks with the target's visibility and ``alignment`` registers by default;
+    ``smart-map`` and ``alignment-nearest`` are the paper's; the strategy params switch the
+    default steps."""
+    smart, smart_map, align, nearest = build_steps(
+        ["first", "smart", "smart-map", "alignment", "alignment-nearest"], StrategyParams()
+    )[1:]
+    assert smart.params.visibility and not smart_map.params.visibility and smart_map.name == "smart-map"
+    assert align.params.mode == "register" and nearest.params.mode == "nearest"
+    assert type(nearest) is AlignStep and nearest.number == align.number == 3
+    assert parse_strategy("first+smart-map+alignment-nearest") == (1, 2, 3)
+    paper = StrategyParams(align_mode="nearest", smart_visibility=False)
+    assert (
+        not build_steps("1-2-3", paper)[1].params.visibility and build_steps("1-2-3", paper)[2].params.mode == "nearest"
+    )
+    with pytest.raises(ValueError, match="align_mode"):
+        StrategyParams(align_mode="closest")
+    with pytest.raises(ValueError, match="smart_visibility"):
+        StrategyParams(smart_visibility=1)
+    with pytest.raises(ValueError, match="mode"):
+        AlignParams(mode="icp")
+    with pytest.raises(ValueError, match="min_fitness"):
+        AlignParams(min_fitness=1.5)
+    with pytest.raises(ValueError, match="must be positive"):
+        SmartParams(visible_min_height=-0.1)
+
+
 def test_a_registry_is_a_plain_dict_passed_explicitly():
     far = {**DEFAULT_STEPS, "far": lambda p: SmartStep("far", SmartParams.from_strategy(p, standoff=0.45))}
     steps = build_steps("first+far", StrategyParams(), far)

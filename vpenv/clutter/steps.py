@@ -9,8 +9,13 @@ cloud. A **strategy** is a list of steps, a first view first (:func:`strategy_st
 ``first``      view 1 (:class:`FirstStep`; ``StrategyParams.first_view``: random or fixed);
 ``random``     view 1, a random reachable view whatever ``first_view`` says; ``fixed``: the
                fixed side view;
-``smart``      view 2 (:class:`SmartStep`);
-``alignment``  view 3 (:class:`AlignStep`);
+``smart``      view 2 (:class:`SmartStep`; ``StrategyParams.smart_visibility``: the map's
+               directions ranked with the target's visibility, or the map alone);
+``smart-map``  view 2 by the map alone (the paper's);
+``alignment``  view 3 (:class:`AlignStep`; ``StrategyParams.align_mode``: ``register`` moves
+               the grasp by the registration of the new cloud, ``nearest`` takes the closest
+               candidate);
+``alignment-nearest``  view 3 with the closest candidate (the paper's);
 ``head-on``    the alignment camera, then the best-scoring positive on the fused cloud
                (:class:`HeadOnStep`).
 
@@ -39,9 +44,11 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from vpenv import geometry
+from vpenv import geometry, numerics
 from vpenv.clutter.belief import cloud_centre
+from vpenv.clutter.registration import register, rejection
 from vpenv.clutter.strategy import (
+    ALIGN_MODES,
     ROLLS,
     STRATEGIES,
     AttemptPlan,
@@ -50,6 +57,7 @@ from vpenv.clutter.strategy import (
     ViewRecord,
     target_utility,
 )
+from vpenv.clutter.visibility import blockers_outside, grasp_region_samples, visibility_order, visible_fraction
 from vpenv.clutter.world import ClutterWorld, View
 from vpenv.grasp.detector import Detection, search_candidates
 from vpenv.grasp.grasps import GraspSet
@@ -75,12 +83,14 @@ assert tuple(PAPER_STRATEGIES) == STRATEGIES
 @dataclass
 class Look:
     """Where a step would look: the believed camera ``position``, the point it looks at, the arm's
-    ``joints`` there and the camera's ``distance`` from that point."""
+    ``joints`` there and the camera's ``distance`` from that point; ``visibility``: how the smart
+    view with visibility ranked it (:attr:`ViewRecord.visibility`)."""
 
     position: FloatArray
     look_at: FloatArray
     joints: FloatArray
     distance: float
+    visibility: dict[str, Any] | None = None
 
 
 @dataclass
@@ -96,6 +106,7 @@ class AttemptState:
         grasp, grasp_view, score: the grasp chosen so far (believed world frame), the view whose
             step chose it, the detector's score (``None``: an unscored candidate or none).
         points: the cloud the grasp was chosen on (what its plannability was checked against).
+        normals: that cloud's normals (``None``: none).
         records, fallback, ms: what the plan records (:class:`AttemptPlan`).
     """
 
@@ -107,6 +118,7 @@ class AttemptState:
     grasp_view: View | None = None
     score: float | None = None
     points: FloatArray = field(default_factory=lambda: np.zeros((0, 3)))
+    normals: FloatArray | None = None
     records: list[ViewRecord] = field(default_factory=list)
     fallback: list[int] = field(default_factory=list)
     ms: float = 0.0
@@ -209,7 +221,13 @@ def _near_target(p: StrategyParams) -> dict[str, Any]:
 class SmartParams:
     """View 2 (:class:`SmartStep`): ``views`` Fibonacci directions above ``min_elevation_deg`` at
     ``standoff``, ranked by the box map's ``map``; detection in the ``roi_radius`` ball on the
-    cloud of the ``context_radius`` ball (with the earlier views' points when ``fuse``)."""
+    cloud of the ``context_radius`` ball (with the earlier views' points when ``fuse``).
+
+    With ``visibility`` (:mod:`vpenv.clutter.visibility`) the directions whose camera stands at
+    least ``visible_min_height`` above the table are ranked by the map's preference (its values
+    scaled to [0, 1]) plus ``visible_weight`` times the fraction of the target's grasp-region
+    samples whose line of sight holds no seen point within ``visible_radius`` (points within
+    ``visible_exclude`` of the target's grasp centre are the target itself, no obstacle)."""
 
     views: int = 32
     standoff: float = 0.30
@@ -220,6 +238,11 @@ class SmartParams:
     ik_checks: int = 20
     min_camera_height: float = 0.05
     fuse: bool = False
+    visibility: bool = True
+    visible_min_height: float = 0.20
+    visible_radius: float = 0.01
+    visible_exclude: float = 0.04
+    visible_weight: float = 1.0
 
     def __post_init__(self) -> None:
         _positive(self)
@@ -231,6 +254,7 @@ class SmartParams:
             standoff=p.smart_standoff,
             min_elevation_deg=p.smart_min_elevation_deg,
             map=p.smart_map,
+            visibility=p.smart_visibility,
         )
         return cls(**{**values, **_near_target(p), **overrides})
 
@@ -238,8 +262,22 @@ class SmartParams:
 @dataclass(frozen=True)
 class AlignParams:
     """View 3 (:class:`AlignStep`, and the camera of :class:`HeadOnStep`): the camera on the
-    target's approach axis at the first of ``distances`` the arm reaches; candidates within
-    ``align_distance`` / ``align_angle_deg`` of the target on the ``context_radius`` cloud."""
+    target's approach axis at the first of ``distances`` the arm reaches.
+
+    ``mode="nearest"`` (the paper): candidates within ``align_distance`` / ``align_angle_deg`` of
+    the target on the ``context_radius`` cloud, the closest plannable one chosen.
+    ``mode="register"``: the new view's points within ``context_radius`` of the target's grasp
+    centre registered to those of the cloud the target was chosen on (point-to-plane ICP,
+    :func:`vpenv.clutter.registration.register`: correspondences from ``icp_max_distance``
+    down to ``icp_final_distance``, at most ``icp_iterations``, inliers within
+    ``icp_inlier_distance``, the source sub-sampled to ``icp_max_points``); the target moved by
+    the correction keeps its score. A correction that did not converge, has fitness (inlier
+    fraction) below ``min_fitness``, leaves more than ``max_free`` of the six directions free,
+    moves the grasp centre more than ``max_translation`` or turns more than
+    ``max_rotation_deg`` is rejected, and the target is kept. A direction the clouds pin down less than ``min_constraint_translation`` /
+    ``min_constraint_rotation`` (an eigenvalue of the translation or rotation block of the
+    normal equations per pair, :func:`~vpenv.clutter.registration.register`'s ``min_move`` /
+    ``min_turn``) is left out of the correction."""
 
     distances: tuple[float, ...] = (0.25, 0.30, 0.35, 0.40)
     align_distance: float = 0.02
@@ -249,10 +287,26 @@ class AlignParams:
     ik_checks: int = 20
     min_camera_height: float = 0.05
     fuse: bool = False
+    mode: str = "register"
+    max_translation: float = 0.05
+    max_rotation_deg: float = 15.0
+    min_fitness: float = 0.4
+    max_free: int = 3
+    min_constraint_translation: float = 0.01
+    min_constraint_rotation: float = 0.005
+    icp_iterations: int = 40
+    icp_max_distance: float = 0.05
+    icp_final_distance: float = 0.008
+    icp_inlier_distance: float = 0.004
+    icp_max_points: int = 2000
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "distances", tuple(float(d) for d in self.distances))
+        if self.mode not in ALIGN_MODES:
+            raise ValueError(f"AlignParams.mode must be one of {ALIGN_MODES}, got {self.mode!r}")
         _positive(self)
+        if self.min_fitness > 1:
+            raise ValueError(f"AlignParams.min_fitness must be in (0, 1], got {self.min_fitness!r}")
 
     @classmethod
     def from_strategy(cls, p: StrategyParams, **overrides: Any) -> AlignParams:
@@ -260,6 +314,7 @@ class AlignParams:
             distances=p.align_distances,
             align_distance=p.align_distance,
             align_angle_deg=p.align_angle_deg,
+            mode=p.align_mode,
         )
         return cls(**{**values, **_near_target(p), **overrides})
 
@@ -335,6 +390,7 @@ class Step:
         state.views.append(view)
         record = ViewRecord(self.number, True, look.position.tolist(), float(look.distance), len(view.cloud))
         record.step = self.name
+        record.visibility = None if look.visibility is None else dict(look.visibility)
         state.records.append(record)
         fused = getattr(self.params, "fuse", False) and earlier
         cloud = fuse_clouds([v.cloud for v in [*earlier, view]], view.position) if fused else view.cloud
@@ -344,7 +400,7 @@ class Step:
                 state.fallback.append(self.number)
         else:
             state.grasp, state.score = chosen
-            state.grasp_view, state.points = view, cloud.points
+            state.grasp_view, state.points, state.normals = view, cloud.points, cloud.normals
             record.chosen, record.score = True, state.score
         state.ms += ms_since(t0)
         return chosen is not None
@@ -438,8 +494,9 @@ class FirstStep(Step):
 
 
 class SmartStep(Step):
-    """View 2: the best reachable view by the box map; the best-scoring plannable positive near
-    the target."""
+    """View 2: the best reachable view by the box map (with ``visibility``: by the map and the
+    target's line of sight in the cloud seen so far, :class:`SmartParams`); the best-scoring
+    plannable positive near the target."""
 
     kind, number = "smart", 2
 
@@ -458,9 +515,28 @@ class SmartStep(Step):
             np.repeat(state.grasp[None], len(positions), 0), positions, state.runner.hand.hand_depth
         )
         values = state.runner.box_map.query_directions(local, p.map)
-        for index in np.argsort(-values, kind="stable"):
+        if not p.visibility:
+            for index in np.argsort(-values, kind="stable"):
+                look = self._reach(state, positions[index], centre, p.standoff)
+                if look is not None:
+                    return look
+            return None
+        targets = grasp_region_samples(state.grasp, state.runner.hand)
+        blockers = blockers_outside(state.seen, centre, p.visible_exclude)
+        visible = visible_fraction(positions, targets, blockers, p.visible_radius)
+        order, _ = visibility_order(values, visible, positions[:, 2], p.visible_min_height, p.visible_weight)
+        map_rank = np.empty(len(values), dtype=np.intp)
+        map_rank[np.argsort(-values, kind="stable")] = np.arange(len(values))
+        for rank, index in enumerate(order):
             look = self._reach(state, positions[index], centre, p.standoff)
             if look is not None:
+                look.visibility = {
+                    "visible": float(visible[index]),
+                    "map_rank": int(map_rank[index]),
+                    "map_value": float(values[index]),
+                    "candidates": int(len(order)),
+                    "order": int(rank),
+                }
                 return look
         return None
 
@@ -469,8 +545,10 @@ class SmartStep(Step):
 
 
 class AlignStep(Step):
-    """View 3: the camera on the target's approach axis; the plannable candidate closest to the
-    target (candidate generation only, no classifier)."""
+    """View 3: the camera on the target's approach axis; ``mode="register"``: the target moved by
+    the registration of this view's cloud onto the one it was chosen on, its score kept;
+    ``mode="nearest"``: the plannable candidate closest to the target (candidate generation only,
+    no classifier). :class:`AlignParams`."""
 
     kind, number = "alignment", 3
 
@@ -487,6 +565,56 @@ class AlignStep(Step):
         return None
 
     def choose(self, state: AttemptState, view: View, cloud: PointCloud, record: ViewRecord):
+        if self.params.mode == "register":
+            return self.registered(state, view, cloud, record)
+        return self.nearest(state, view, cloud, record)
+
+    def registered(self, state: AttemptState, view: View, cloud: PointCloud, record: ViewRecord):
+        """The target moved by the correction that maps the cloud it was chosen on (its points
+        within ``context_radius`` of its grasp centre) onto this view's, when the correction is
+        plausible and the moved grasp plannable against ``cloud``: ``(pose, score)``; else
+        ``None`` (the target stays). ``record.registration`` says what happened."""
+        p = self.params
+        centre = state.centre
+        t0 = time.perf_counter()
+        old = _within_mask(state.points, centre, p.context_radius)
+        old_normals = state.normals
+        if old_normals is not None and len(old_normals) != len(state.points):
+            old_normals = None
+        near = _within_mask(view.cloud.points, centre, p.context_radius)
+        normals = None if view.cloud.normals is None else view.cloud.normals[near]
+        result = register(
+            state.points[old],
+            view.cloud.points[near],
+            normals,
+            source_normals=None if old_normals is None else old_normals[old],
+            pivot=centre,
+            max_iterations=p.icp_iterations,
+            max_distance=p.icp_max_distance,
+            final_distance=p.icp_final_distance,
+            inlier_distance=p.icp_inlier_distance,
+            max_points=p.icp_max_points,
+            min_move=p.min_constraint_translation,
+            min_turn=p.min_constraint_rotation,
+        )
+        record.ms["registration"] = ms_since(t0)
+        reason = rejection(result, p.max_translation, p.max_rotation_deg, p.min_fitness, p.max_free)
+        info: dict[str, Any] = {"outcome": "rejected", "reason": reason, "plannable": None, **result.to_dict()}
+        record.registration = info
+        belief = state.runner.belief
+        if reason is None:
+            moved = numerics.batched_matmul(result.transform, state.grasp)
+            if state.world.plannable(moved, cloud.points, belief):
+                info["outcome"] = "applied"
+                return moved, state.score
+            info.update(outcome="kept", reason="not_plannable")
+        # the target stays (in the frame of the view it came from): can the arm still plan it here?
+        info["plannable"] = bool(state.world.plannable(state.grasp, state.points, belief))
+        return None
+
+    def nearest(self, state: AttemptState, view: View, cloud: PointCloud, record: ViewRecord):
+        """The paper's view 3: the plannable candidate closest to the target within its
+        neighbourhood, ``(pose, None)`` (unscored), else ``None``."""
         p, runner = self.params, state.runner
         target, hand_depth = state.grasp, runner.hand.hand_depth
         centre = state.centre
@@ -549,6 +677,12 @@ class DirectionStep(Step):
         return self.best_scoring(state, cloud, record, self.params.roi_radius, self.params.keep_radius)
 
 
+def _within_mask(points: FloatArray, centre: FloatArray, radius: float) -> NDArray[np.bool_]:
+    """Which ``points`` lie within ``radius`` of ``centre`` (squared distances, elementwise)."""
+    d = np.asarray(points, dtype=np.float64).reshape(-1, 3) - np.asarray(centre, dtype=np.float64).reshape(3)
+    return d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1] + d[:, 2] * d[:, 2] <= radius * radius
+
+
 # ------------------------------------------------------------------------------ the registry
 StepFactory = Callable[[StrategyParams], Step]
 
@@ -559,7 +693,9 @@ DEFAULT_STEPS: Mapping[str, StepFactory] = MappingProxyType(
         "random": lambda p: FirstStep("random", FirstParams.from_strategy(p, mode="random")),
         "fixed": lambda p: FirstStep("fixed", FirstParams.from_strategy(p, mode="fixed")),
         "smart": lambda p: SmartStep("smart", SmartParams.from_strategy(p)),
+        "smart-map": lambda p: SmartStep("smart-map", SmartParams.from_strategy(p, visibility=False)),
         "alignment": lambda p: AlignStep("alignment", AlignParams.from_strategy(p)),
+        "alignment-nearest": lambda p: AlignStep("alignment-nearest", AlignParams.from_strategy(p, mode="nearest")),
         "head-on": lambda p: HeadOnStep("head-on", AlignParams.from_strategy(p, fuse=True)),
     }
 )

@@ -7,7 +7,8 @@ paper's (:data:`STRATEGIES`):
 ``1``      random reachable view of the pile, full detection, target by :func:`target_utility`;
            the target is executed.
 ``1-2``    then the smart view of the target; the best-scoring reachable grasp near the target.
-``1-3``    then the alignment view of the target; the candidate closest to it.
+``1-3``    then the alignment view of the target; the target registered to it (the paper: the
+           candidate closest to it).
 ``1-2-3``  smart, then alignment of the grasp the smart view gave.
 
 The exact rules (all distances in metres, angles in degrees; :class:`StrategyParams`):
@@ -31,7 +32,12 @@ The exact rules (all distances in metres, angles in degrees; :class:`StrategyPar
 * **View 2 (smart).** ``smart_views`` directions of the Fibonacci hemisphere (above
   ``smart_min_elevation``) at ``smart_standoff`` from the target's grasp centre, ranked by the
   box map's TP - FP value at their angles in the target's grasp frame (the paper used the box
-  map for every object in clutter); the best the arm reaches. Detection in the ``roi_radius``
+  map for every object in clutter); the best the arm reaches. With ``smart_visibility`` (the
+  default; beyond the paper) only directions whose camera stands at least 0.2 m above the
+  table are tried, by the map's value scaled to [0, 1] over the directions plus the fraction
+  of 7 points of the target's closing region whose line of sight holds no point the robot has
+  seen within 1 cm (points within 4 cm of the target's grasp centre are the target itself;
+  :mod:`vpenv.clutter.visibility`); without it (step ``smart-map``) the map alone. Detection in the ``roi_radius``
   (8 cm) ball around the target's centre (candidates whose grasp centre lies in it), the hand
   search checking collisions against the cloud of the ``context_radius`` (0.2 m) ball, so a hand
   near the edge of the 8 cm ball still sees the neighbours it would hit;
@@ -40,10 +46,19 @@ The exact rules (all distances in metres, angles in degrees; :class:`StrategyPar
   target. No reachable view or no reachable positive: the target stays (``fallback``).
 * **View 3 (alignment).** The camera on the target's approach axis, behind the hand, looking at
   the grasp centre, at the first of ``align_distances`` the arm reaches (the first is the 0.2 m
-  minimum range plus 5 cm, so the target's surface stays beyond the minimum range). Candidate
-  generation only (no classifier), on the cloud of the ``context_radius`` ball; among the
-  candidates within the target's neighbourhood (2 cm / 20 deg) the one closest to the target
-  (``distance / 2 cm + angle / 20 deg``) that the robot can plan. None: the target stays.
+  minimum range plus 5 cm, so the target's surface stays beyond the minimum range).
+  ``align_mode="register"`` (the default; step ``alignment``): the new cloud's points within
+  ``context_radius`` of the target's grasp centre registered to those of the cloud the target
+  was chosen on (point-to-plane ICP, :mod:`vpenv.clutter.registration`); the target moved by
+  the correction (the rigid transform that maps the old cloud onto the new one: where the
+  object appears from the camera that will execute) keeps its score, when the correction is
+  plausible (converged, inlier fraction at least 0.3, at most 3 cm and 15 deg at the grasp
+  centre, some direction pinned down) and the moved grasp is plannable against the new cloud;
+  otherwise the target stays. ``align_mode="nearest"`` (the paper; step
+  ``alignment-nearest``): candidate generation only (no classifier), on the cloud of the
+  ``context_radius`` ball; among the candidates within the target's neighbourhood
+  (2 cm / 20 deg) the one closest to the target (``distance / 2 cm + angle / 20 deg``) that
+  the robot can plan. None: the target stays.
 
 Every choice reads the attempt's believed clouds and the nominal kinematics only (docs/DESIGN.md
 section 11.2). The grasp is executed from the last view's pose (the arm stands where it took its
@@ -55,6 +70,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import asdict, dataclass, field
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -73,6 +89,9 @@ STRATEGIES = ("1-2-3", "1-2", "1-3", "1")
 ROLLS = 4
 #: How view 1 is chosen: a random reachable view, or one fixed side view (the VGN/GIGA protocol).
 FIRST_VIEWS = ("random", "fixed")
+#: How view 3 treats the target: ``register`` (move it by the registration of the new cloud onto
+#: the one it was chosen in) or ``nearest`` (the paper: the closest plannable candidate).
+ALIGN_MODES = ("register", "nearest")
 
 
 @dataclass(frozen=True)
@@ -102,6 +121,8 @@ class StrategyParams:
     align_distance: float = 0.02
     align_angle_deg: float = 20.0
     min_camera_height: float = 0.05
+    align_mode: str = "register"
+    smart_visibility: bool = True
 
     def __post_init__(self) -> None:
         from vpenv.maps.maps import MAP_NAMES
@@ -110,8 +131,12 @@ class StrategyParams:
             raise ValueError(f"StrategyParams.smart_map must be one of {MAP_NAMES}, got {self.smart_map!r}")
         if self.first_view not in FIRST_VIEWS:
             raise ValueError(f"StrategyParams.first_view must be one of {FIRST_VIEWS}, got {self.first_view!r}")
+        if self.align_mode not in ALIGN_MODES:
+            raise ValueError(f"StrategyParams.align_mode must be one of {ALIGN_MODES}, got {self.align_mode!r}")
+        if not isinstance(self.smart_visibility, bool):
+            raise ValueError(f"StrategyParams.smart_visibility must be a bool, got {self.smart_visibility!r}")
         for name, value in asdict(self).items():
-            if name in ("smart_map", "first_view"):
+            if name in ("smart_map", "first_view", "align_mode", "smart_visibility"):
                 continue
             values = value if isinstance(value, tuple) else (value,)
             if not values or not all(isinstance(v, (int, float)) and math.isfinite(v) and v > 0 for v in values):
@@ -140,7 +165,16 @@ class ViewRecord:
     """What one view of an attempt did (for the per-attempt records); ``view``: the paper's view
     number of its step (1, 2, 3; 0 for the env's direction views), ``step``: the step's name,
     ``score``: the detector's score of the grasp the view chose (``None``: none chosen, or view
-    3's unscored candidate)."""
+    3's unscored candidate). ``registration`` (view 3 in ``register`` mode, else ``None``):
+    ``outcome`` (``"applied"``: the grasp moved by the correction; ``"rejected"``: the
+    registration was not trusted, the grasp kept; ``"kept"``: the moved grasp was not plannable,
+    the grasp kept), ``reason`` (why rejected or kept), ``plannable`` (whether the grasp kept is
+    plannable from this view's pose; ``None`` when applied), ``translation`` (m, of the grasp
+    centre), ``rotation_deg``, ``fitness`` (inlier fraction), ``rmse``, ``iterations``,
+    ``converged``, ``source_points``, ``target_points``. ``visibility`` (view 2 with
+    visibility, else ``None``): the chosen camera's ``visible`` fraction of the target's samples,
+    its ``map_rank`` (0: the map's best direction), ``map_value``, ``candidates`` (directions at or
+    above the minimum height) and ``order`` (their rank in the combined order)."""
 
     view: int
     reachable: bool
@@ -153,6 +187,8 @@ class ViewRecord:
     score: float | None = None
     ms: dict[str, float] = field(default_factory=dict)
     step: str = ""
+    registration: dict[str, Any] | None = None
+    visibility: dict[str, Any] | None = None
 
 
 @dataclass
