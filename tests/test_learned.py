@@ -2,14 +2,16 @@
 
 from __future__ import annotations
 
+import pathlib
 import subprocess
 import sys
 import textwrap
 
 import numpy as np
 import pytest
+from _replay_helpers import make_synthetic_replay
 
-from vpenv.envs.replay import ReplayViewpointEnv, make_synthetic_replay
+from vpenv.envs.replay import ReplayViewpointEnv
 from vpenv.policies import make_policy
 from vpenv.policies.learned import INSTALL_HINT, LearnedPolicy, detect_algorithm
 
@@ -103,7 +105,9 @@ def test_without_stable_baselines3_the_package_works_and_learned_says_what_to_in
         sys.modules["sb3_contrib"] = None
         import vpenv, vpenv.policies
         from vpenv.policies import make_policy
-        from vpenv.envs.replay import ReplayViewpointEnv, make_synthetic_replay
+        sys.path.insert(0, {str(pathlib.Path(__file__).resolve().parent)!r})  # the tests' helpers
+        from _replay_helpers import make_synthetic_replay
+        from vpenv.envs.replay import ReplayViewpointEnv
         import numpy as np
         env = ReplayViewpointEnv(data=make_synthetic_replay(4, 8, np.random.default_rng(0)))
         obs, _ = env.reset(seed=0)
@@ -130,7 +134,7 @@ def test_shipped_policy_loads_and_fits_the_default_env():
     from gymnasium import spaces
 
     from vpenv.envs.observation import make_observation_space
-    from vpenv.envs.replay import ReplayData
+    from vpenv.envs.replay_data import ReplayData
 
     assets = Path(str(resources.files("vpenv") / "assets"))
     policy = LearnedPolicy(assets / "policy_all_families.zip")

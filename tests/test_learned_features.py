@@ -5,12 +5,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch as th
+from _replay_helpers import make_synthetic_replay
 from gymnasium import spaces
 from scipy.spatial.transform import Rotation
 
 from vpenv import geometry
 from vpenv.envs.observation import make_observation_space
-from vpenv.envs.replay import make_synthetic_replay
 from vpenv.policies.features import (
     MaskableViewScoringPolicy,
     ViewScoringDQNPolicy,

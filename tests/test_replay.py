@@ -8,17 +8,14 @@ import zipfile
 import gymnasium as gym
 import numpy as np
 import pytest
+from _replay_helpers import make_synthetic_replay
 
 import vpenv  # noqa: F401 - registers the env ids
+from vpenv.bench.throughput import steps_per_second
 from vpenv.envs.observation import make_observation_space
-from vpenv.envs.replay import (
-    OUTCOME_FIELDS,
-    ReplayData,
-    ReplayViewpointEnv,
-    collect_replay,
-    make_synthetic_replay,
-    steps_per_second,
-)
+from vpenv.envs.replay import ReplayViewpointEnv
+from vpenv.envs.replay_data import OUTCOME_FIELDS, ReplayData
+from vpenv.training.replay_build import collect_replay
 
 
 @pytest.fixture()
@@ -133,7 +130,7 @@ def test_invalid_and_masked_actions(data):
 
 
 def test_gym_make_without_path_uses_the_shipped_replay():
-    from vpenv.envs.replay import DEFAULT_REPLAY
+    from vpenv.envs.replay_data import DEFAULT_REPLAY
 
     assert DEFAULT_REPLAY.is_file() and DEFAULT_REPLAY.name == "replay_boxes_cylinders.npz"
     env = gym.make("ViewpointGraspReplay-v0")

@@ -8,7 +8,9 @@ import pytest
 from _env_helpers import SMALL
 
 import vpenv  # noqa: F401
-from vpenv.envs.replay import ReplayData, ReplayViewpointEnv, collect_replay, replay_env_kwargs
+from vpenv.envs.replay import ReplayViewpointEnv
+from vpenv.envs.replay_data import ReplayData, replay_env_kwargs
+from vpenv.training.replay_build import collect_replay
 
 TRAIN_SMALL = {**SMALL, "split": "train", "num_views": 6, "image_size": (80, 60)}
 

@@ -162,7 +162,9 @@ def test_vpenv_evaluate_runs_the_rllib_policy(checkpoint, tmp_path):
 
 
 def test_bad_checkpoints_are_clear_errors(checkpoint, tmp_path):
-    from vpenv.envs.replay import ReplayViewpointEnv, make_synthetic_replay
+    from _replay_helpers import make_synthetic_replay
+
+    from vpenv.envs.replay import ReplayViewpointEnv
     from vpenv.policies import make_policy
     from vpenv.policies.rllib_policy import SIDECAR_FILE, RLlibPolicy
 

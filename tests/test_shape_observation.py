@@ -9,11 +9,14 @@ import numpy as np
 import pytest
 import torch as th
 from _env_helpers import SMALL, assert_env_checks_clean
+from _replay_helpers import make_synthetic_replay
 
 import vpenv  # noqa: F401 - registers the ids
 from vpenv.envs.observation import SHAPE_KEYS, encode_shape, make_observation_space
-from vpenv.envs.replay import ReplayData, ReplayViewpointEnv, collect_replay_from_env, make_synthetic_replay
+from vpenv.envs.replay import ReplayViewpointEnv
+from vpenv.envs.replay_data import ReplayData
 from vpenv.geometry import make_pose
+from vpenv.training.replay_build import collect_replay_from_env
 from vpenv.training.sb3 import REPLAY_ENV_ID, build_model, load_config, settings_from_config
 from vpenv.training.shape_features import PointNetViewScoringExtractor
 

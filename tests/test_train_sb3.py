@@ -8,8 +8,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
+from _replay_helpers import make_synthetic_replay
 
-from vpenv.envs.replay import make_synthetic_replay
 from vpenv.training import sb3 as train_sb3
 from vpenv.training.sb3 import (
     REPLAY_ENV_ID,
@@ -133,7 +133,8 @@ def test_tiny_training_run_writes_model_card_checkpoints_and_curve(replay_path, 
 
 
 def test_training_on_a_learnable_replay_beats_random_views(replay_path, tmp_path):
-    from vpenv.envs.replay import ReplayData, ReplayViewpointEnv
+    from vpenv.envs.replay import ReplayViewpointEnv
+    from vpenv.envs.replay_data import ReplayData
     from vpenv.policies.learned import LearnedPolicy
 
     settings = _tiny_settings(replay_path, tmp_path, n_timesteps=3000, eval_freq=0, checkpoint_freq=0)

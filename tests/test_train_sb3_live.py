@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 from _env_helpers import SMALL
 
-from vpenv.envs.replay import collect_replay
 from vpenv.experiments.evaluate import evaluate_policies
 from vpenv.policies.learned import LearnedPolicy
+from vpenv.training.replay_build import collect_replay
 from vpenv.training.sb3 import LIVE_ENV_ID, REPLAY_ENV_ID, load_config, policy_card, settings_from_config, train
 
 LIVE = {**SMALL, "num_views": 6, "image_size": (80, 60)}

@@ -78,7 +78,7 @@ def _build_command(args: argparse.Namespace) -> str:
 
 
 def _build(args: argparse.Namespace) -> int:
-    from vpenv.envs.replay import collect_replay
+    from vpenv.training.replay_build import collect_replay
 
     env_kwargs: dict = {}
     if args.config:
@@ -116,7 +116,9 @@ def _build(args: argparse.Namespace) -> int:
 
 
 def _info(args: argparse.Namespace) -> int:
-    from vpenv.envs.replay import ReplayData, ReplayViewpointEnv, steps_per_second
+    from vpenv.bench.throughput import steps_per_second
+    from vpenv.envs.replay import ReplayViewpointEnv
+    from vpenv.envs.replay_data import ReplayData
 
     data = ReplayData.load(args.path)
     print(json.dumps({"card": data.card, "summary": data.summary()}, indent=2))
@@ -129,7 +131,7 @@ def _info(args: argparse.Namespace) -> int:
 
 
 def _merge(args: argparse.Namespace) -> int:
-    from vpenv.envs.replay import ReplayData
+    from vpenv.envs.replay_data import ReplayData
 
     parts = [ReplayData.load(p) for p in args.inputs]
     command = shlex.join(["vpenv", "replay", "merge", *args.inputs, "--out", args.out])

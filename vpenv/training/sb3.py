@@ -310,7 +310,7 @@ def eval_env_kwargs(settings: TrainSettings) -> dict[str, Any]:
     training env's spaces and detector unless told otherwise.
     """
     if settings.env_id == REPLAY_ENV_ID:
-        from vpenv.envs.replay import ReplayData, replay_env_kwargs
+        from vpenv.envs.replay_data import ReplayData, replay_env_kwargs
 
         kwargs = replay_env_kwargs(ReplayData.load(settings.env_kwargs["path"]), split="test")
     else:
