@@ -117,6 +117,21 @@ def test_pile_views_are_labelled_by_the_whole_pile():
         scene.close()
 
 
+def test_a_view_without_candidates_is_kept_unlabelled():
+    from vpenv.grasp.detector import Detection
+
+    config = GenerationConfig(**TINY_PILE)
+    scene, objects, centre, rng, _ = pile_dataset._pour(config, "train", 0)
+    try:
+        views = pile_dataset.PileViews(scene, objects, centre, config, rng)
+        views.detector.detect = lambda *args, **kwargs: Detection(candidates=GraspSet.empty())
+        view = views.view(2)
+        assert view is not None and len(view.candidates) == 0 and view.details is None
+        assert view.candidates.labels.shape == (0,)
+    finally:
+        scene.close()
+
+
 def test_pile_and_isolated_data_of_one_hand_merge(tiny_piles):
     isolated = generate_dataset(
         GenerationConfig(

@@ -338,13 +338,17 @@ def _generate(args: argparse.Namespace) -> int:
     engine = engine_from_args(args, "vpenv detector generate")
     if engine is None:
         return 2
+    if config.scenes == "piles":
+        from vpenv.training.pile_dataset import check_piles
+
+        try:
+            check_piles(config)
+        except ValueError as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            return 1
     t0 = time.perf_counter()
-    try:
-        with engine:
-            data = generate_dataset(config, progress=not args.no_progress, engine=engine)
-    except ValueError as exc:  # e.g. a split with too few objects for a pile
-        print(f"error: {exc}", file=sys.stderr)
-        return 1
+    with engine:
+        data = generate_dataset(config, progress=not args.no_progress, engine=engine)
     seconds = time.perf_counter() - t0
     info = dataset_info(data)
     info["command"] = _command_line(args)
@@ -484,7 +488,13 @@ def _weights_hand_error(path: Path, data: dict) -> str | None:
 
 
 def _pile_precision(args: argparse.Namespace) -> int:
-    from vpenv.experiments.pile_precision import PilePrecisionConfig, pile_precision, precision_table
+    from vpenv.experiments.pile_precision import (
+        PilePrecisionConfig,
+        classifier_facts,
+        held_out_pool,
+        pile_precision,
+        precision_table,
+    )
     from vpenv.report_format import write_json
 
     prog = "vpenv detector pile-precision"
@@ -506,12 +516,14 @@ def _pile_precision(args: argparse.Namespace) -> int:
     engine = engine_from_args(args, prog)
     if engine is None:
         return 2
-    try:
-        with engine:
-            results = pile_precision(config, engine=engine, progress=not args.no_progress)
-    except ValueError as exc:  # weights of another hand, unreadable weights, too few objects
+    try:  # before any pile: weights of another hand, unreadable weights, too few objects
+        classifier_facts(config)
+        held_out_pool(config)
+    except ValueError as exc:
         print(f"{prog}: error: {exc}", file=sys.stderr)
         return 1
+    with engine:
+        results = pile_precision(config, engine=engine, progress=not args.no_progress)
     results["command"] = _command_line(args)
     print(precision_table(results))
     print(f"{config.piles} held-out piles in {results['seconds']:.0f} s; classifier: {results['classifier']}")

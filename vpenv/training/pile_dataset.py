@@ -247,6 +247,11 @@ class PileViews:
             ball = _ball(roi, self.hand.hand_depth, config.roi_radius)
             detection = self.detector.detect(cloud, rng, roi, config.context_radius, neighbourhood=ball)
             candidates = detection.candidates
+            if len(candidates) == 0:  # nothing to label (the view is still one of the pile's)
+                candidates.labels = np.zeros(0, bool)
+                return PileView(
+                    kind, target, np.asarray(camera, dtype=np.float64), roi, candidates, None, detection.view
+                )
             details = self.truth.label_details(candidates)
             candidates.labels = details.label.copy()
             return PileView(
@@ -338,6 +343,18 @@ def generate_pile(task: tuple[int, int, str, GenerationConfig]) -> dict[str, Any
     }
 
 
+def check_piles(config: GenerationConfig, splits: tuple[str, ...] = ("train", "test")) -> None:
+    """Raise a one-line ``ValueError`` when a split with piles to pour has fewer than two objects
+    that fit (before any pile is poured)."""
+    for split in splits:
+        models = fitting_objects(config, split)
+        if config.piles_for(split) and len(models) < 2:
+            raise ValueError(
+                f"the {split} split of {config.objects!r} has {len(models)} object(s) at most {config.fit_width} m "
+                "across; a pile needs at least 2"
+            )
+
+
 def generate_pile_dataset(
     config: GenerationConfig,
     workers: int = 1,
@@ -354,6 +371,7 @@ def generate_pile_dataset(
     """
     from tqdm.auto import tqdm
 
+    check_piles(config, splits)
     names, categories, object_splits, offsets = [], [], [], {}
     tasks = []
     for split in splits:
@@ -362,13 +380,7 @@ def generate_pile_dataset(
         names += [m.name for m in models]
         categories += [m.category for m in models]
         object_splits += [split] * len(models)
-        count = config.piles_for(split)
-        if count and len(models) < 2:
-            raise ValueError(
-                f"the {split} split of {config.objects!r} has {len(models)} object(s) at most {config.fit_width} m "
-                "across; a pile needs at least 2"
-            )
-        tasks += [(p, len(tasks), split, config) for p in range(count)]
+        tasks += [(p, len(tasks), split, config) for p in range(config.piles_for(split))]
     engine = as_engine(engine, max(int(workers), 1))
     bar = tqdm(total=len(tasks), desc="piles", unit="pile", disable=not progress)
     results: list[dict] = engine.map(generate_pile, tasks, progress=bar.update)
