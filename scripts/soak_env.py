@@ -12,7 +12,7 @@ import json
 import sys
 
 from vpenv.bench.env import add_env_arguments, env_kwargs
-from vpenv.envs.soak import soak
+from vpenv.bench.soak import soak
 
 
 def main() -> int:

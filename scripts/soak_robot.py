@@ -13,7 +13,7 @@ import json
 import sys
 import warnings
 
-from vpenv.envs.soak import robot_soak
+from vpenv.bench.soak import robot_soak
 
 
 def main() -> int:

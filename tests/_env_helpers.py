@@ -7,7 +7,7 @@ from typing import Any
 
 import numpy as np
 
-from vpenv.envs.soak import open_pybullet_connections, rss_mb  # noqa: F401  (re-exported for the tests)
+from vpenv.bench.soak import open_pybullet_connections, rss_mb  # noqa: F401  (re-exported for the tests)
 
 #: A small, fast env: tiny images, few views, few samples, the untrained classifier (so the
 #: tests never depend on the shipped weights' quality).

@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 from _env_helpers import SMALL
 
-from vpenv.envs.soak import soak
+from vpenv.bench.soak import soak
 
 
 def test_soak_fast_100_steps():

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from vpenv.envs.soak import robot_soak
+from vpenv.bench.soak import robot_soak
 
 
 def test_robot_soak_fast_5_rounds():

@@ -1,4 +1,5 @@
-"""Soak tests: many steps or rounds in one process, memory and PyBullet connections.
+"""Soak runs (reliability benchmarks): many steps or rounds in one process, memory and PyBullet
+connections.
 
 * :func:`soak`: ``ViewpointGrasp-v0`` steps; ``scripts/soak_env.py`` (2000 steps) and the fast
   test (100 steps).
