@@ -28,7 +28,7 @@ TINY_PILE = dict(
     objects="boxes,cylinders",
     hand="panda",
     scenes="piles",
-    piles=1,
+    piles=2,
     test_piles=0,
     pile_objects=4,
     view_kinds=(2,),
@@ -68,7 +68,7 @@ def test_a_tiny_pile_dataset_has_view_kinds_pile_ids_and_the_hand(tiny_piles, tm
     n = len(data["labels"])
     assert n > 0 and data["labels"].sum() == (~data["labels"]).sum()
     assert data["images"].shape == (n, 15, 60, 60) and data["images"].max() > 0
-    assert set(data["view_kind"].tolist()) == {2} and set(data["scene_index"].tolist()) == {0}
+    assert set(data["view_kind"].tolist()) == {2} and set(data["scene_index"].tolist()) == {0, 1}
     assert dataset_hand(data) == "panda"
     info = json.loads(str(data["config"]))
     assert info["generation"]["scenes"] == "piles" and info["summary"]["train"]["examples_by_view_kind"] == {"2": n}
@@ -76,19 +76,27 @@ def test_a_tiny_pile_dataset_has_view_kinds_pile_ids_and_the_hand(tiny_piles, tm
     splits = data["object_splits"][data["object_index"]]
     assert set(splits.tolist()) == {"train"}
     train_names = {m.name for m in pile_dataset.fitting_objects(GenerationConfig(**TINY_PILE), "train")}
-    assert set(info["summary"]["piles"][0]["objects"]) <= train_names
+    assert [p["scene_index"] for p in info["summary"]["piles"]] == [0, 1]
+    for pile in info["summary"]["piles"]:
+        assert pile["objects"] and set(pile["objects"]) <= train_names
     loaded = load_dataset(save_dataset(tmp_path / "piles.npz", data))
     for key in PILE_KEYS:
         np.testing.assert_array_equal(loaded[key], data[key])
 
 
 def test_test_piles_hold_test_objects_only():
-    config = GenerationConfig(**{**TINY_PILE, "piles": 0, "test_piles": 1})
+    config = GenerationConfig(**{**TINY_PILE, "piles": 1, "test_piles": 1})
     data = generate_dataset(config, progress=False)
-    info = json.loads(str(data["config"]))
-    test_names = {m.name for m in pile_dataset.fitting_objects(config, "test")}
-    assert info["summary"]["piles"][0]["objects"] and set(info["summary"]["piles"][0]["objects"]) <= test_names
-    assert set(data["split"].tolist()) <= {1}
+    piles = json.loads(str(data["config"]))["summary"]["piles"]
+    assert [p["scene_index"] for p in piles] == [0, 1]  # training piles first, then test piles
+    for pile, split in zip(piles, ("train", "test")):
+        names = {m.name for m in pile_dataset.fitting_objects(config, split)}
+        assert pile["objects"] and set(pile["objects"]) <= names
+    # every example of a pile is of its split, and so is its object
+    np.testing.assert_array_equal(data["split"], data["scene_index"])
+    np.testing.assert_array_equal(
+        data["object_splits"][data["object_index"]], np.where(data["split"] == 1, "test", "train")
+    )
 
 
 def test_pile_views_are_labelled_by_the_whole_pile():
@@ -144,7 +152,7 @@ def test_pile_and_isolated_data_of_one_hand_merge(tiny_piles):
     assert len(merged["labels"]) == n_iso + 2 * n_pile
     assert set(merged["view_kind"][:n_iso].tolist()) <= {0} and set(merged["scene_index"][:n_iso].tolist()) <= {-1}
     # pile numbers stay unique per part
-    assert set(merged["scene_index"][n_iso:].tolist()) == {0, 1}
+    assert set(merged["scene_index"][n_iso:].tolist()) == {0, 1, 2, 3}
     assert dataset_hand(merged) == "panda"
 
 

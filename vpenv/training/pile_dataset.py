@@ -380,7 +380,8 @@ def generate_pile_dataset(
         names += [m.name for m in models]
         categories += [m.category for m in models]
         object_splits += [split] * len(models)
-        tasks += [(p, len(tasks), split, config) for p in range(config.piles_for(split))]
+        first = len(tasks)  # piles are numbered across the splits: training piles, then test piles
+        tasks += [(p, first + p, split, config) for p in range(config.piles_for(split))]
     engine = as_engine(engine, max(int(workers), 1))
     bar = tqdm(total=len(tasks), desc="piles", unit="pile", disable=not progress)
     results: list[dict] = engine.map(generate_pile, tasks, progress=bar.update)
