@@ -1,4 +1,4 @@
-"""Mesh labels against the Panda's physical outcome (vpenv.training.label_agreement).
+"""Mesh labels against the Panda's physical outcome (vpenv.experiments.label_agreement).
 
 The fast tests run a few candidates of a four-box set; ``-m slow`` runs more and checks that the
 worker count does not change the result."""
@@ -11,8 +11,7 @@ import math
 import numpy as np
 import pytest
 
-from vpenv.grasp.ground_truth import LabelDetails
-from vpenv.training.label_agreement import (
+from vpenv.experiments.label_agreement import (
     MESH_REASONS,
     PLANNING_CAUSES,
     AgreementParams,
@@ -20,6 +19,7 @@ from vpenv.training.label_agreement import (
     run_label_agreement,
     summarise_category,
 )
+from vpenv.grasp.ground_truth import LabelDetails
 
 SMALL = AgreementParams(candidates=6, objects=1, split="all")
 

@@ -7,12 +7,12 @@ import pytest
 import trimesh
 from _clouds import top_down_grasp
 
+from vpenv.experiments.physics_check import GripperTrials, PhysicsCheckParams, agreement_matrix
 from vpenv.geometry import make_pose
 from vpenv.grasp.grasps import GraspSet
 from vpenv.grasp.ground_truth import MeshGroundTruth
 from vpenv.grasp.hand import HandGeometry
 from vpenv.objects.model import ObjectModel
-from vpenv.training.physics_check import GripperTrials, PhysicsCheckParams, agreement_matrix
 
 
 def _box_model(extents):

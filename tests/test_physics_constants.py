@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 import trimesh
 
+from vpenv.experiments.physics_check import PhysicsCheckParams
 from vpenv.geometry import rotation_angle
 from vpenv.grasp.grasps import GraspSet
 from vpenv.grasp.ground_truth import MeshGroundTruth
@@ -21,7 +22,6 @@ from vpenv.sim import Scene, resting_pose
 from vpenv.sim import physics_constants as pc
 from vpenv.sim.dynamics import mass_properties
 from vpenv.sim.pile import ContactParams, PileParams, pile_pool
-from vpenv.training.physics_check import PhysicsCheckParams
 
 GRAVITY = 9.81
 

@@ -15,7 +15,7 @@ DESCRIPTION = (
     "mesh ground truth, and runs a PyBullet trial for a balanced sample of them (approach, close, "
     "lift, shake). Prints the agreement matrix (geometric label x held in physics). With --robot "
     "panda the Franka Panda executes the candidates instead (IK, planned approach, close, lift; "
-    "vpenv.training.label_agreement), per object set, and prints one row per set."
+    "vpenv.experiments.label_agreement), per object set, and prints one row per set."
 )
 
 
@@ -54,8 +54,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     import numpy as np
 
+    from vpenv.experiments.physics_check import run_physics_check
     from vpenv.objects import load_object_set
-    from vpenv.training.physics_check import run_physics_check
 
     if args.samples < 1:
         raise SystemExit("--samples must be positive")
@@ -123,11 +123,11 @@ def _panda_table_line(cells: list[str], floating: str | None) -> str:
 
 
 def _run_panda(args: argparse.Namespace) -> int:
-    """``--robot panda``: :func:`vpenv.training.label_agreement.run_label_agreement`, one row per set."""
+    """``--robot panda``: :func:`vpenv.experiments.label_agreement.run_label_agreement`, one row per set."""
     import numpy as np
 
-    from vpenv.training.label_agreement import DEFAULT_CATEGORIES, AgreementParams, run_label_agreement
-    from vpenv.training.physics_check import run_physics_check
+    from vpenv.experiments.label_agreement import DEFAULT_CATEGORIES, AgreementParams, run_label_agreement
+    from vpenv.experiments.physics_check import run_physics_check
 
     candidates = 200 if args.candidates is None else args.candidates
     workers = 1 if args.workers is None else args.workers

@@ -2,7 +2,7 @@
 
 One source for the values that the pile (:class:`~vpenv.sim.pile.PileParams`), the Panda's grasp
 execution (:class:`~vpenv.robot.grasp_execution.ExecutionParams`) and the gripper physics check
-(:class:`~vpenv.training.physics_check.PhysicsCheckParams`) share. Frictions are PyBullet's
+(:class:`~vpenv.experiments.physics_check.PhysicsCheckParams`) share. Frictions are PyBullet's
 coefficients (it multiplies the two bodies' at a contact).
 """
 

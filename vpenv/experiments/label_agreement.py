@@ -1,9 +1,9 @@
 """Agreement of the mesh grasp labels with the Panda's physical grasp outcome.
 
-:mod:`vpenv.training.physics_check` closes a floating two-finger gripper on candidates; this module
+:mod:`vpenv.experiments.physics_check` closes a floating two-finger gripper on candidates; this module
 asks the same question of the arm: does :class:`~vpenv.grasp.ground_truth.MeshGroundTruth` with the
 Panda hand (:data:`~vpenv.robot.PANDA_HAND`) predict whether :meth:`GraspExecutor.execute` lifts the
-object? The protocol mirrors :func:`~vpenv.training.physics_check.run_physics_check`:
+object? The protocol mirrors :func:`~vpenv.experiments.physics_check.run_physics_check`:
 
 * **Objects:** per category (an object set spec), its first ``objects`` objects of the split; the
   ``candidates`` executions are shared out over them round robin.
@@ -47,9 +47,9 @@ from functools import lru_cache
 import numpy as np
 
 from vpenv.execution import Engine, as_engine
+from vpenv.experiments.physics_check import agreement_matrix
 from vpenv.grasp.ground_truth import GroundTruthParams
 from vpenv.proportion import wilson_ci95
-from vpenv.training.physics_check import agreement_matrix
 
 #: Plan failures of :meth:`GraspExecutor.execute`: the candidate is not executed.
 PLANNING_CAUSES = ("unreachable_grasp", "unreachable_pregrasp", "path_collision", "approach_collision")
@@ -265,7 +265,7 @@ def _fraction(numerator: int, denominator: int) -> float:
 def summarise_category(spec: str, results: list[dict], requested: int) -> dict:
     """One category's report from its objects' :func:`measure_object` results.
 
-    Keys: the :func:`~vpenv.training.physics_check.agreement_matrix` counts over the executed
+    Keys: the :func:`~vpenv.experiments.physics_check.agreement_matrix` counts over the executed
     candidates (``held`` = the outcome's success) and ``agreement``, ``agreement_ci95``,
     ``true_held_fraction`` (mesh-true that held), ``false_failed_fraction`` (mesh-false that
     failed), ``requested``, ``tried``, ``executed``, ``unreachable`` (count per plan failure),
