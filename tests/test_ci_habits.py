@@ -66,6 +66,8 @@ def test_import_contracts_are_declared():
     cli = forbidden["library code knows no CLI"]
     assert set(cli["forbidden_modules"]) == {"vpenv.commands", "vpenv.cli"}
     assert not {"vpenv.cli", "vpenv.commands", "vpenv.bench"} & set(cli["source_modules"])
+    acyclic = [c for c in contracts if c["type"] == "acyclic_siblings"]
+    assert len(acyclic) == 1 and "vpenv.experiments" in acyclic[0]["ancestors"]
 
 
 # ------------------------------------------------------------------------------ .ci/run

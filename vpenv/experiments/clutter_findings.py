@@ -18,9 +18,9 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+from vpenv.experiments.clutter_numbers import PAPER_ORDER, preset_order
 from vpenv.experiments.clutter_report import (
     GIGA_TABLE,
-    PAPER_ORDER,
     REPORT_MEASURES,
     VGN_NOTE,
     attempts_line,
@@ -32,7 +32,6 @@ from vpenv.experiments.clutter_report import (
     paired_markdown,
     paper_difference,
     points,
-    preset_order,
     rate_ci,
     registration_markdown,
     registration_summary,

@@ -11,7 +11,7 @@ from typing import Any
 import numpy as np
 
 from vpenv.clutter import FAILURE_TYPES
-from vpenv.experiments.clutter_report import PAPER_TABLE2, PAPER_TABLE3, preset_order, sweep_points, tcp_rms_mm
+from vpenv.experiments.clutter_numbers import PAPER_TABLE2, PAPER_TABLE3, preset_order, sweep_points, tcp_rms_mm
 
 
 def _figure(size: tuple[float, float]):

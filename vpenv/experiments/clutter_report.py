@@ -22,9 +22,10 @@ this module turns them into the paper's artefacts and sets every number beside t
   table with the verdict on the paper's direction, :func:`attempts_line` the attempts per strategy
   against the :data:`HEADLINE_ATTEMPTS` bar;
 * :func:`sweep`: success rate against the error magnitude, one line per strategy;
-* the plots are drawn by :mod:`vpenv.experiments.clutter_plots`; the report (Table II + III
-  beside the paper, the VGN/GIGA table, the sweep, and what reproduces, stated from the
-  numbers) is written by :func:`vpenv.experiments.clutter_findings.write_report`.
+* the plots are drawn by :mod:`vpenv.experiments.clutter_plots` (the paper's tables and the
+  sweep's points, which both draw, are in :mod:`vpenv.experiments.clutter_numbers`); the report
+  (Table II + III beside the paper, the VGN/GIGA table, the sweep, and what reproduces, stated
+  from the numbers) is written by :func:`vpenv.experiments.clutter_findings.write_report`.
 
 Determinism: everything in ``results.json`` except the keys :func:`deterministic_view` strips
 (``timings``, ``run``, ``seconds``, ``ms``, ``wall_s`` and ``*_ms`` / ``*_seconds``) depends on
@@ -51,6 +52,14 @@ from typing import Any
 import numpy as np
 
 from vpenv.clutter import FAILURE_TYPES, OTHER_CAUSES, STRATEGIES, ClutterConfig, StrategyParams
+from vpenv.experiments.clutter_numbers import (
+    PAPER_ORDER,
+    PAPER_TABLE2,
+    PAPER_TABLE3,
+    preset_order,
+    sweep_points,
+    tcp_rms_mm,
+)
 from vpenv.experiments.paired import (
     BOOTSTRAP_RESAMPLES,
     BOOTSTRAP_SEED,
@@ -60,24 +69,7 @@ from vpenv.experiments.paired import (
 )
 from vpenv.proportion import wilson_ci95
 from vpenv.report_format import clean_json, format_value, write_json
-from vpenv.robot import ERROR_PRESETS
 
-#: Paper Table II: (attempts, failures, success rate) per strategy (Baxter + SR300).
-PAPER_TABLE2: dict[str, tuple[int, int, float]] = {
-    "1-2-3": (131, 17, 0.87),
-    "1-2": (141, 31, 0.78),
-    "1-3": (154, 26, 0.83),
-    "1": (153, 39, 0.75),
-}
-#: Paper Table III: failures (fk, grasp, other) per strategy.
-PAPER_TABLE3: dict[str, tuple[int, int, int]] = {
-    "1-2-3": (10, 4, 3),
-    "1-2": (21, 10, 0),
-    "1-3": (9, 14, 3),
-    "1": (28, 9, 2),
-}
-#: The paper's ranking of the strategies by success rate.
-PAPER_ORDER: tuple[str, ...] = ("1-2-3", "1-3", "1-2", "1")
 #: GIGA (Jiang et al., RSS 2021) Table I, GSR / DR in percent, as published.
 GIGA_TABLE: dict[str, dict[str, tuple[float, float]]] = {
     "packed": {"GPD": (35.4, 30.7), "VGN": (74.5, 79.2), "GIGA": (83.5, 84.3)},
@@ -812,37 +804,6 @@ def load_records(out_dir: str | os.PathLike) -> list[dict[str, Any]]:
 
 
 # -- the error sweep ---------------------------------------------------------------------------
-def tcp_rms_mm(preset: str) -> float:
-    """The TCP displacement a preset's joint bias gives, RMS, in mm (``1.1 joint_sigma`` m,
-    :mod:`vpenv.robot.errors`); the camera-mount error comes on top of it."""
-    return 1.1 * ERROR_PRESETS[preset].joint_sigma * 1000.0
-
-
-def preset_order(results_by_preset: Mapping[str, Mapping[str, Any]]) -> list[str]:
-    order = list(ERROR_PRESETS)
-    return sorted(results_by_preset, key=lambda k: (order.index(k) if k in order else len(order), k))
-
-
-def sweep_points(results_by_preset: Mapping[str, Mapping[str, Any]]) -> dict[str, list[dict[str, Any]]]:
-    """Per strategy, one point per preset (in :data:`ERROR_PRESETS` order): success rate, its
-    interval, FK failures per attempt, attempts."""
-    points: dict[str, list[dict[str, Any]]] = {}
-    for preset in preset_order(results_by_preset):
-        for name, s in results_by_preset[preset]["strategies"].items():
-            points.setdefault(name, []).append(
-                {
-                    "preset": preset,
-                    "tcp_rms_mm": tcp_rms_mm(preset),
-                    "attempts": s["attempts"],
-                    "success_rate": s["success_rate"],
-                    "success_ci95": list(s["success_ci95"]),
-                    "fk_rate": s["failure_rates_by_type"]["fk"],
-                    "declutter_rate": s["declutter_rate"],
-                }
-            )
-    return points
-
-
 def sweep_markdown(results_by_preset: Mapping[str, Mapping[str, Any]]) -> str:
     """The sweep as markdown: success rate [95% CI] (attempts; FK failures per attempt) per
     strategy and preset."""
@@ -893,9 +854,6 @@ __all__ = [
     "HEADLINE_ATTEMPTS",
     "PAIRED_MEASURES",
     "PAIR_ORDER",
-    "PAPER_ORDER",
-    "PAPER_TABLE2",
-    "PAPER_TABLE3",
     "PROTOCOLS",
     "REPORT_MEASURES",
     "Protocol",
@@ -923,7 +881,6 @@ __all__ = [
     "summarise_strategy",
     "sweep",
     "sweep_markdown",
-    "sweep_points",
     "table2_markdown",
     "table3_markdown",
     "tables_markdown",
