@@ -103,3 +103,19 @@ def test_weights_without_generation_info_record_no_hand():
         log=lambda *a: None,
     )
     assert info["hand"] is None and "hand" not in classifier.meta
+
+
+def test_held_out_metrics_per_view_kind_for_pile_data():
+    from vpenv.training.classifier_training import evaluate_by_category
+
+    data = synthetic_dataset(n_objects=4, per_object=16)
+    classifier, _ = train_classifier(
+        data, 3, TrainConfig(epochs=1, batch_size=16, val_fraction=0.3), progress=False, log=lambda *a: None
+    )
+    data["view_kind"] = np.tile(np.array([0, 1, 2, 3], np.int8), len(data["labels"]) // 4)
+    index = np.arange(len(data["labels"]))
+    metrics = evaluate_by_category(classifier, data, index)
+    assert {"isolated", "pile_view_1", "pile_view_2", "pile_view_3"} <= set(metrics)
+    assert (
+        sum(metrics[k]["n"] for k in ("isolated", "pile_view_1", "pile_view_2", "pile_view_3")) == metrics["all"]["n"]
+    )

@@ -154,11 +154,18 @@ def evaluate_classifier(
 def evaluate_by_category(
     classifier: GraspClassifier, data: dict[str, NDArray], index: NDArray[np.int64]
 ) -> dict[str, Any]:
-    """Metrics on ``index`` overall (``"all"``) and per object category."""
+    """Metrics on ``index`` overall (``"all"``) and per object category; for data with pile views
+    (``view_kind``, :mod:`vpenv.training.pile_dataset`) also per view kind: ``"isolated"`` (kind 0)
+    and ``"pile_view_1"`` to ``"pile_view_3"``."""
     out = {"all": evaluate_classifier(classifier, data["images"], data["labels"], index)}
     categories = np.asarray(data["object_categories"])[data["object_index"][index]]
     for category in sorted(set(categories.tolist())):
         out[category] = evaluate_classifier(classifier, data["images"], data["labels"], index[categories == category])
+    if "view_kind" in data:
+        kinds = np.asarray(data["view_kind"])[index]
+        for kind in sorted(set(kinds.tolist())):
+            name = "isolated" if kind == 0 else f"pile_view_{kind}"
+            out[name] = evaluate_classifier(classifier, data["images"], data["labels"], index[kinds == kind])
     return out
 
 
