@@ -167,3 +167,15 @@ def test_an_object_whose_mesh_is_broken_is_left_out_of_the_build(monkeypatch):
     with pytest.warns(UserWarning, match="maps build: skipping object random_168: mesh file 168.obj is empty"):
         models = build_mod.select_objects(config)
     assert [m.name for m in models] == [m.name for m in real("boxes?n=2", split=config.split, seed=config.set_seed)]
+
+
+def test_the_hand_option_gives_the_detector_that_hand_and_its_own_parts():
+    from vpenv.grasp.hand import PANDA_HAND, HandGeometry
+
+    assert BuildConfig().detector_settings().hand == HandGeometry()
+    assert BuildConfig(hand="gpd").digest() == BuildConfig().digest() == "4df63d9fae33af37"
+    panda = BuildConfig(hand="panda")
+    assert panda.detector_settings().hand == PANDA_HAND
+    assert panda.digest() != BuildConfig().digest()  # parts of another hand are never mixed in
+    with pytest.raises(ValueError, match="hand must be one of gpd, panda"):
+        BuildConfig(hand="baxter")

@@ -18,6 +18,7 @@ from vpenv.commands._args import (
     image_size_option,
     run_on_engine,
 )
+from vpenv.grasp.hand import HANDS
 from vpenv.options import option_values
 
 NAME = "maps"
@@ -76,6 +77,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     b.add_argument("--image-size", default="320x240", help="depth image WxH (default: 320x240)")
     b.add_argument("--num-samples", type=int, default=200, help="candidate-sampler samples per view (default: 200)")
     add_view_arguments(b, noise_help="depth noise (default: none, as the env)")
+    b.add_argument(
+        "--hand",
+        default="gpd",
+        choices=list(HANDS),
+        help="hand of the candidates, images and labels: gpd (default, the shipped weights') or panda "
+        "(weights trained for the Panda gripper need it)",
+    )
     b.add_argument(
         "--exposure-grasps", type=int, default=64, help="ground-truth grasps per object for exposure (default: 64)"
     )
@@ -144,7 +152,7 @@ def _print_maps(vm, path: Path) -> None:
 #: ``maps build`` options that are :class:`~vpenv.maps.build.BuildConfig` fields.
 _BUILD_OPTIONS = (
     "object_set", "split", "sampler", "views", "seed", "max_objects", "num_samples", "noise", "exposure_grasps",
-    "classifier", "neighbourhood_only", "detector",
+    "classifier", "neighbourhood_only", "detector", "hand",
 )  # fmt: skip
 
 
@@ -183,6 +191,7 @@ def _build(args: argparse.Namespace) -> int:
         f"--normalisation {args.normalisation} --out {shlex.quote(str(out))}"
         + (f" --classifier {shlex.quote(args.classifier)}" if args.classifier else "")
         + (f" --detector {shlex.quote(args.detector)}" if args.detector != "gpd" else "")
+        + (f" --hand {args.hand}" if args.hand != "gpd" else "")
         + (" --neighbourhood-only" if args.neighbourhood_only else "")
         + (f" --records {shlex.quote(args.records)}" if args.records else "")
         + (f" --parts {shlex.quote(args.parts)}" if args.parts else "")

@@ -42,14 +42,13 @@ from typing import Any
 import numpy as np
 
 from vpenv.execution import Engine, as_engine
+from vpenv.grasp.hand import HANDS, HandGeometry, hand_geometry
 from vpenv.proportion import wilson_ci95
 
 #: The view kinds measured, in the order an attempt takes them.
 VIEW_KINDS = (1, 2, 3)
 #: Tag of the piles' random streams.
 PILE_STREAM = 11
-#: Hand names of :attr:`PilePrecisionConfig.hand`.
-HANDS = ("gpd", "panda")
 #: Why a chosen grasp is false (:func:`false_reason`).
 REASONS = ("true", "table", "collision", "several_objects", "no_object", "object_false")
 
@@ -94,15 +93,9 @@ class PilePrecisionConfig:
         if not (isinstance(self.fit_width, (int, float)) and 0 < self.fit_width <= 1.0):
             raise ValueError(f"fit_width must be in (0, 1] m, got {self.fit_width!r}")
 
-    def hand_geometry(self):
+    def hand_geometry(self) -> HandGeometry:
         """The :class:`~vpenv.grasp.hand.HandGeometry` of :attr:`hand`."""
-        if self.hand == "panda":
-            from vpenv.robot import PANDA_HAND
-
-            return PANDA_HAND
-        from vpenv.grasp.hand import HandGeometry
-
-        return HandGeometry()
+        return hand_geometry(self.hand)
 
     def pile_seed(self, pile: int) -> int:
         return int(np.random.SeedSequence([self.seed, PILE_STREAM, int(pile)]).generate_state(1)[0])
@@ -335,7 +328,6 @@ def precision_table(results: dict[str, Any]) -> str:
 
 
 __all__ = [
-    "HANDS",
     "REASONS",
     "VIEW_KINDS",
     "PilePrecisionConfig",

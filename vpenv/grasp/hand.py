@@ -44,6 +44,37 @@ class HandGeometry:
         return asdict(self)
 
 
+#: The Panda gripper as a vpenv hand: the pads open to 0.08 m; fingers 0.046 m long beyond the
+#: palm face (tips at 0.1122 m, palm face at 0.0659 m along ``panda_hand`` z), 0.026 m thick along
+#: the closing direction at their base (the finger hull's thickness; 0.014 m at the tip) and
+#: 0.021 m wide along the hand axis (half of it, 0.0105 m, is ``hand_height``: the project's hand
+#: boxes span ``|z| <= hand_height``). From ``franka_panda/meshes/collision/finger.obj``. The hand
+#: body behind the palm is wider (0.21 m across the closing direction) than ``outer_diameter``;
+#: the arm-level collision check covers it.
+PANDA_HAND = HandGeometry(
+    finger_width=0.026,
+    outer_diameter=0.08 + 2 * 0.026,
+    hand_depth=0.046,
+    hand_height=0.0105,
+    init_bite=0.01,
+    max_aperture=0.08,
+)
+
+#: The hand names :func:`hand_geometry` knows: ``"gpd"`` is GPD's default hand (the
+#: :class:`HandGeometry` defaults, what the shipped classifier was trained for), ``"panda"`` the
+#: Franka Panda gripper that executes grasps (:data:`PANDA_HAND`).
+HANDS: tuple[str, ...] = ("gpd", "panda")
+
+
+def hand_geometry(name: str) -> HandGeometry:
+    """The :class:`HandGeometry` of a hand name (:data:`HANDS`); an unknown name is a ValueError."""
+    if name == "gpd":
+        return HandGeometry()
+    if name == "panda":
+        return PANDA_HAND
+    raise ValueError(f"hand must be one of {', '.join(HANDS)}, got {name!r}")
+
+
 def hand_box_corners(hand: HandGeometry, palm_thickness: float = 0.01) -> NDArray[np.float64]:
     """The 8 corners ``(8, 3)`` of the hand's bounding box in the hand frame: palm and fingers,
     ``-palm_thickness <= x <= hand_depth``, ``|y| <= outer_diameter / 2``, ``|z| <= hand_height``."""

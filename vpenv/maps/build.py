@@ -66,6 +66,9 @@ class BuildConfig:
         neighbourhood_distance, neighbourhood_angle_deg: the neighbourhood (as the env's).
         detector: ``"gpd"`` (the CNN, default), ``"antipodal"`` or ``"module:factory"``
             (:mod:`vpenv.grasp.resolve`): the map is the map of this detector.
+        hand: the hand of the candidates, the images and the labels, ``"gpd"`` (default, what the
+            shipped classifier was trained for) or ``"panda"`` (:data:`vpenv.grasp.hand.HANDS`; weights
+            trained for the Panda hand need it).
     """
 
     object_set: str = "boxes"
@@ -91,6 +94,7 @@ class BuildConfig:
     neighbourhood_angle_deg: float = NEIGHBOURHOOD_ANGLE_DEG
     split: str = "train"
     detector: str = "gpd"
+    hand: str = "gpd"
 
     def __post_init__(self) -> None:
         if self.sampler not in ("curvature", "normal"):
@@ -120,6 +124,7 @@ class BuildConfig:
 
         As the env's detector: the table (top at z = 0) is known, hands reaching below it are dropped.
         """
+        from vpenv.grasp.hand import hand_geometry
         from vpenv.grasp.resolve import DetectorSettings
 
         return DetectorSettings(
@@ -129,6 +134,7 @@ class BuildConfig:
             table_height=0.0,
             classifier=self.classifier,
             channels=self.channels,
+            hand=hand_geometry(self.hand),
         )
 
     def to_dict(self) -> dict[str, Any]:
@@ -140,11 +146,12 @@ class BuildConfig:
     def digest(self) -> str:
         """Hash of the configuration (parts of a different configuration are not mixed in).
 
-        The defaults ``split="train"`` and ``detector="gpd"`` are left out, so a default build
-        keeps the digest it had before those fields existed and resumes its existing parts folder.
+        The defaults ``split="train"``, ``detector="gpd"`` and ``hand="gpd"`` are left out, so a
+        default build keeps the digest it had before those fields existed and resumes its existing
+        parts folder.
         """
         d = self.to_dict()
-        for name, default in (("split", "train"), ("detector", "gpd")):
+        for name, default in (("split", "train"), ("detector", "gpd"), ("hand", "gpd")):
             if d[name] == default:
                 del d[name]
         return hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()[:16]

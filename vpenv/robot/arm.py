@@ -41,7 +41,7 @@ from scipy.spatial.transform import Rotation
 
 from vpenv import numerics
 from vpenv.geometry import invert_pose, make_pose
-from vpenv.grasp.hand import HandGeometry
+from vpenv.grasp.hand import PANDA_HAND
 from vpenv.sim.intrinsics import CameraIntrinsics
 from vpenv.sim.physics_constants import FINGER_FORCE, FINGER_SPEED
 from vpenv.sim.quiet import pybullet
@@ -90,22 +90,6 @@ CAMERA_MOUNT = make_pose(
 ARM_EFFORT = (87.0, 87.0, 87.0, 87.0, 12.0, 12.0, 12.0)
 #: The default position gain of the trial's joint control.
 POSITION_GAIN = 0.3
-
-#: The Panda gripper as a vpenv hand: the pads open to 0.08 m; fingers 0.046 m long beyond the
-#: palm face (tips at 0.1122 m, palm face at 0.0659 m along ``panda_hand`` z), 0.026 m thick along
-#: the closing direction at their base (the finger hull's thickness; 0.014 m at the tip) and
-#: 0.021 m wide along the hand axis (half of it, 0.0105 m, is ``hand_height``: the project's hand
-#: boxes span ``|z| <= hand_height``). From ``franka_panda/meshes/collision/finger.obj``. The hand
-#: body behind the palm is wider (0.21 m across the closing direction) than ``outer_diameter``;
-#: the arm-level collision check covers it.
-PANDA_HAND = HandGeometry(
-    finger_width=0.026,
-    outer_diameter=0.08 + 2 * 0.026,
-    hand_depth=0.046,
-    hand_height=0.0105,
-    init_bite=0.01,
-    max_aperture=0.08,
-)
 
 
 def _rpy_matrix(rpy: ArrayLike) -> FloatArray:

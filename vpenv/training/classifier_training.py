@@ -32,8 +32,9 @@ from numpy.typing import NDArray
 from scipy.stats import rankdata
 
 from vpenv.grasp.classifier import GraspClassifier, LeNet
+from vpenv.grasp.hand import hand_geometry
 from vpenv.grasp.images import CHANNEL_INDEX, MIRROR_INEXACT_CHANNELS, mirror_grasp_images
-from vpenv.training.dataset import SPLIT_CODES, dataset_hand, hand_geometry
+from vpenv.training.dataset import SPLIT_CODES, dataset_hand
 
 
 @dataclass(frozen=True)
@@ -62,7 +63,7 @@ class TrainConfig:
 
 
 def weights_hand_meta(hand: str) -> dict[str, Any]:
-    """What a weights file records of the hand ``hand`` (a :data:`~vpenv.training.dataset.HANDS`
+    """What a weights file records of the hand ``hand`` (a :data:`~vpenv.grasp.hand.HANDS`
     name) its training data were made for: the name, the geometry and the image volume sized to
     it (:func:`~vpenv.grasp.images.hand_image_params`)."""
     from vpenv.grasp.images import hand_image_params

@@ -46,6 +46,7 @@ from numpy.typing import NDArray
 
 from vpenv.execution import Engine, as_engine
 from vpenv.geometry import NEIGHBOURHOOD_ANGLE_DEG, NEIGHBOURHOOD_DISTANCE
+from vpenv.grasp.hand import HANDS, hand_geometry
 from vpenv.npzio import save_npz
 
 SPLIT_CODES = {"train": 0, "test": 1}
@@ -65,8 +66,6 @@ ARRAY_KEYS = (
 #: (1, 2, 3: the clutter strategy's views; 0 for an isolated object's view) and the pile's number
 #: (-1 for an isolated object's view; unique within a dataset, also after merging).
 PILE_KEYS = ("view_kind", "scene_index")
-#: Hands data can be generated for (``GenerationConfig.hand``).
-HANDS = ("gpd", "panda")
 #: Scene kinds (``GenerationConfig.scenes``).
 SCENES = ("isolated", "piles")
 #: What a dataset without a recorded hand was made with (data from before ``hand`` existed).
@@ -81,19 +80,6 @@ def clutter_pool_meshes() -> tuple[str, ...]:
     from vpenv.sim.pile import FITTING_POOL_MESHES
 
     return tuple(FITTING_POOL_MESHES)
-
-
-def hand_geometry(name: str):
-    """The :class:`~vpenv.grasp.hand.HandGeometry` of a hand name (:data:`HANDS`)."""
-    if name == "gpd":
-        from vpenv.grasp.hand import HandGeometry
-
-        return HandGeometry()
-    if name == "panda":
-        from vpenv.robot.grasp_execution import PANDA_HAND
-
-        return PANDA_HAND
-    raise ValueError(f"hand must be one of {', '.join(HANDS)}, got {name!r}")
 
 
 @dataclass(frozen=True)
