@@ -77,6 +77,7 @@ def test_no_offset_gives_the_identity():
     early, late = _views(np.eye(4))
     result = register(early.points, late.points, late.normals, source_normals=early.normals, pivot=CENTRE)
     assert result.converged and result.translation < 5e-4 and result.rotation_deg < 0.1
+    assert result.fitness_before == result.fitness and rejection(result, 0.05, 8.0, 0.4) == "no_gain"
 
 
 def test_what_the_clouds_leave_free_is_left_out_of_the_correction():
@@ -116,6 +117,8 @@ def test_a_too_large_offset_is_rejected():
     assert rejection(Registration(np.eye(4), 0.01, 16.0, 0.9, 0.001, 5, True, 100, 100), 0.03, 15.0, 0.3) == (
         "large_rotation"
     )
+    same = Registration(np.eye(4), 0.01, 2.0, 0.9, 0.001, 5, True, 100, 100, fitness_before=0.9)
+    assert rejection(same, 0.03, 15.0, 0.3) == "no_gain"
     loose = Registration(np.eye(4), 0.01, 2.0, 0.9, 0.001, 5, True, 100, 100, 0.001, 0.05, free=4)
     assert rejection(loose, 0.03, 15.0, 0.3) is None and rejection(loose, 0.03, 15.0, 0.3, max_free=3) == "degenerate"
 

@@ -62,6 +62,7 @@ class Registration:
             translation and the rotation down (:func:`_step`; the stability of point-to-plane
             ICP, Gelfand et al. 2003): near 0, a motion the clouds leave free.
         free: directions (of 6) the last step left out as not pinned down.
+        fitness_before: :attr:`fitness` without the transform.
         source_points, target_points: points used (after sub-sampling the source).
     """
 
@@ -77,6 +78,7 @@ class Registration:
     constraint_translation: float = 0.0
     constraint_rotation: float = 0.0
     free: int = 0
+    fitness_before: float = 0.0
 
     def to_dict(self) -> dict[str, float | int | bool]:
         """The scalar fields (for the records)."""
@@ -92,6 +94,7 @@ class Registration:
             "constraint_translation": float(self.constraint_translation),
             "constraint_rotation": float(self.constraint_rotation),
             "free": int(self.free),
+            "fitness_before": float(self.fitness_before),
         }
 
 
@@ -304,6 +307,7 @@ def register(
         if reach <= final_distance and angle < tolerance_angle and float(numerics.norm(v)) < tolerance:
             converged = True
             break
+    before = int(np.count_nonzero(np.isfinite(tree.query(src, distance_upper_bound=inlier_distance)[0])))
     moved = numerics.matmul(src, rotation.T) + shift
     distance, _ = tree.query(moved, distance_upper_bound=inlier_distance)
     inlier = np.isfinite(distance)
@@ -326,6 +330,7 @@ def register(
         move,
         turn,
         free,
+        before / len(source),
     )
 
 
@@ -333,7 +338,9 @@ def rejection(
     result: Registration, max_translation: float, max_rotation_deg: float, min_fitness: float, max_free: int = 5
 ) -> str | None:
     """Why ``result`` is not to be applied (``None``: it is plausible), in this order:
-    ``"not_converged"``, ``"low_fitness"`` (below ``min_fitness``), ``"degenerate"`` (the clouds
+    ``"not_converged"``, ``"low_fitness"`` (below ``min_fitness``), ``"no_gain"`` (no more of
+    the source lies on the target than without the transform: nothing to correct, or a drift
+    into another fit), ``"degenerate"`` (the clouds
     left more than ``max_free`` of the six directions free), ``"large_translation"`` (the pivot
     moves more than ``max_translation`` m) or ``"large_rotation"`` (more than
     ``max_rotation_deg``)."""
@@ -341,6 +348,8 @@ def rejection(
         return "not_converged"
     if not result.fitness >= min_fitness:
         return "low_fitness"
+    if not result.fitness > result.fitness_before:
+        return "no_gain"
     if result.free > max_free:
         return "degenerate"
     if not result.translation <= max_translation:

@@ -272,7 +272,7 @@ class AlignParams:
     down to ``icp_final_distance``, at most ``icp_iterations``, inliers within
     ``icp_inlier_distance``, the source sub-sampled to ``icp_max_points``); the target moved by
     the correction keeps its score. A correction that did not converge, has fitness (inlier
-    fraction) below ``min_fitness``, leaves more than ``max_free`` of the six directions free,
+    fraction) below ``min_fitness`` or no higher than without it, leaves more than ``max_free`` of the six directions free,
     moves the grasp centre more than ``max_translation`` or turns more than
     ``max_rotation_deg`` is rejected, and the target is kept. A direction the clouds pin down less than ``min_constraint_translation`` /
     ``min_constraint_rotation`` (an eigenvalue of the translation or rotation block of the
@@ -289,7 +289,7 @@ class AlignParams:
     fuse: bool = False
     mode: str = "register"
     max_translation: float = 0.05
-    max_rotation_deg: float = 15.0
+    max_rotation_deg: float = 8.0
     min_fitness: float = 0.4
     max_free: int = 3
     min_constraint_translation: float = 0.01

@@ -37,10 +37,11 @@ The exact rules (all distances in metres, angles in degrees; :class:`StrategyPar
   table are tried, by the map's value scaled to [0, 1] over the directions plus the fraction
   of 7 points of the target's closing region whose line of sight holds no point the robot has
   seen within 1 cm (points within 4 cm of the target's grasp centre are the target itself;
-  :mod:`vpenv.clutter.visibility`); without it (step ``smart-map``) the map alone. Detection in the ``roi_radius``
-  (8 cm) ball around the target's centre (candidates whose grasp centre lies in it), the hand
-  search checking collisions against the cloud of the ``context_radius`` (0.2 m) ball, so a hand
-  near the edge of the 8 cm ball still sees the neighbours it would hit;
+  :mod:`vpenv.clutter.visibility`); without it (step ``smart-map``) the map alone. Detection
+  in the ``roi_radius`` (8 cm) ball around the target's centre (candidates whose grasp centre
+  lies in it), the hand search checking collisions against the cloud of the
+  ``context_radius`` (0.2 m) ball, so a hand near the edge of the 8 cm ball still sees the
+  neighbours it would hit;
   ``target_samples`` (1000) samples are drawn in the 0.2 m ball and those that cannot give a
   hand in the 8 cm ball are skipped. The highest-scoring plannable positive is the new
   target. No reachable view or no reachable positive: the target stays (``fallback``).
@@ -52,9 +53,9 @@ The exact rules (all distances in metres, angles in degrees; :class:`StrategyPar
   was chosen on (point-to-plane ICP, :mod:`vpenv.clutter.registration`); the target moved by
   the correction (the rigid transform that maps the old cloud onto the new one: where the
   object appears from the camera that will execute) keeps its score, when the correction is
-  plausible (converged, inlier fraction at least 0.3, at most 3 cm and 15 deg at the grasp
-  centre, some direction pinned down) and the moved grasp is plannable against the new cloud;
-  otherwise the target stays. ``align_mode="nearest"`` (the paper; step
+  plausible (converged, inlier fraction at least 0.4 and above the fraction without it, at
+  most 5 cm and 8 deg at the grasp centre, at most 3 of the 6 directions left free) and the moved grasp is plannable against
+  the new cloud; otherwise the target stays. ``align_mode="nearest"`` (the paper; step
   ``alignment-nearest``): candidate generation only (no classifier), on the cloud of the
   ``context_radius`` ball; among the candidates within the target's neighbourhood
   (2 cm / 20 deg) the one closest to the target (``distance / 2 cm + angle / 20 deg``) that
