@@ -149,7 +149,8 @@ def test_own_meshes_with_every_view(meshes, tmp_path):
             assert (a["grasp_view"] == 3) == (a["view3"] == "replaced")
         if a["executed"]:
             assert a["grasp_view"] in taken and len(a["grasp_pose"]) == 16
-            assert (a["grasp_score"] is None) == (a["grasp_view"] == 3)
+            nearest = any(v["view"] == 3 and v["chosen"] and v.get("registration") is None for v in a["views"])
+            assert (a["grasp_score"] is None) == (a["grasp_view"] == 3 and nearest)  # a registered grasp keeps it
 
 
 # ------------------------------------------------------------------ attempt records
