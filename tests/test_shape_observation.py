@@ -229,3 +229,24 @@ def test_training_a_few_thousand_steps_on_a_live_shapes_replay(tmp_path):
         assert live.unwrapped.action_masks()[int(action)]
     finally:
         live.close()
+
+
+def test_a_shape_replay_serves_the_default_observation_on_the_same_episodes():
+    data = make_synthetic_replay(6, 8, np.random.default_rng(3), shape_points=32)
+    plain = ReplayViewpointEnv(data=data, observation="default")
+    shaped = ReplayViewpointEnv(data=data, observation="shape")
+    assert set(SHAPE_KEYS) <= set(shaped.observation_space.spaces)
+    assert not set(SHAPE_KEYS) & set(plain.observation_space.spaces)
+    assert plain.observation_space == make_observation_space(8)
+    for index in range(data.num_episodes):
+        obs_plain, _ = plain.reset(options={"episode": index})
+        obs_shaped, _ = shaped.reset(options={"episode": index})
+        assert set(obs_plain) == set(obs_shaped) - set(SHAPE_KEYS)
+        for key, value in obs_plain.items():
+            np.testing.assert_array_equal(value, obs_shaped[key])
+        view = int(np.flatnonzero(plain.action_masks())[0])
+        assert plain.step(view)[1] == shaped.step(view)[1]
+    with pytest.raises(ValueError, match="needs a replay built with observation=shape"):
+        ReplayViewpointEnv(data=make_synthetic_replay(2, 8, np.random.default_rng(0)), observation="shape")
+    with pytest.raises(ValueError, match="observation must be one of"):
+        ReplayViewpointEnv(data=data, observation="depth")

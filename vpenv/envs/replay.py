@@ -41,6 +41,9 @@ class ReplayViewpointEnv(gym.Env):
         masked_reward: what a masked (infeasible) view gives. ``None`` (default): a ValueError,
             as in the live env; a number: that reward, with ``info["masked"] = True`` (for
             algorithms that cannot mask, such as DQN's epsilon-greedy exploration).
+        observation: ``None`` (default): the stored entries; ``"default"``: without the shape
+            point sets (the same episodes for a policy of the default observation);
+            ``"shape"``: the point sets must be stored (:meth:`ReplayData.with_observation`).
     """
 
     metadata = {"render_modes": []}
@@ -52,6 +55,7 @@ class ReplayViewpointEnv(gym.Env):
         episodes: Sequence[int] | None = None,
         masked_reward: float | None = None,
         render_mode: str | None = None,
+        observation: str | None = None,
     ) -> None:
         if path is not None and data is not None:
             raise ValueError("ReplayViewpointEnv takes path= or data=, not both")
@@ -60,7 +64,7 @@ class ReplayViewpointEnv(gym.Env):
         if render_mode is not None:
             raise ValueError(f"ReplayViewpointEnv does not render (render_mode={render_mode!r})")
         self.render_mode = None
-        self.data = ReplayData.load(path) if data is None else data
+        self.data = (ReplayData.load(path) if data is None else data).with_observation(observation)
         self.path = None if path is None else str(path)
         if episodes is None:
             self._episodes = np.arange(self.data.num_episodes)

@@ -19,7 +19,7 @@ from __future__ import annotations
 import json
 import os
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -27,7 +27,7 @@ import numpy as np
 from gymnasium import spaces
 from numpy.typing import NDArray
 
-from vpenv.envs.observation import OBSERVATION_KEYS, SHAPE_KEYS, make_observation_space
+from vpenv.envs.observation import OBSERVATION_KEYS, OBSERVATIONS, SHAPE_KEYS, make_observation_space
 from vpenv.npzio import load_npz, save_npz
 
 #: Per-view outcome arrays stored for every episode, with their dtypes.
@@ -96,6 +96,26 @@ class ReplayData:
                 raise ValueError(f"outcome {name!r} must have shape ({n}, K), got {value.shape}")
         if self.observations["action_mask"].shape != (n, k):
             raise ValueError(f"action_mask must have shape ({n}, {k}), got {self.observations['action_mask'].shape}")
+
+    def with_observation(self, observation: str | None) -> ReplayData:
+        """These episodes as an env of observation ``observation`` sees them: ``None`` as stored,
+        ``"default"`` without the shape entries (:data:`~vpenv.envs.observation.SHAPE_KEYS`; a
+        replay built with ``observation="shape"`` then trains a policy of the default
+        observation on the same episodes), ``"shape"`` only if the shape entries are stored.
+
+        Raises:
+            ValueError: an unknown observation, or ``"shape"`` of a replay without the point sets.
+        """
+        if observation is None:
+            return self
+        if observation not in OBSERVATIONS:
+            raise ValueError(f"observation must be one of {', '.join(OBSERVATIONS)} or None, got {observation!r}")
+        if observation == "shape":
+            if not self.shape_points:
+                raise ValueError("observation 'shape' needs a replay built with observation=shape (no point sets here)")
+            return self
+        kept = {key: value for key, value in self.observations.items() if key not in SHAPE_KEYS}
+        return replace(self, observations=kept)
 
     @property
     def num_episodes(self) -> int:
