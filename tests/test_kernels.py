@@ -1,7 +1,8 @@
 """One seed, one stream, whatever SIMD kernels run (docs/reproducibility.md).
 
 A short episode stream (:func:`vpenv.bench.kernels.episode_stream`: seeded resets and one view of
-each baseline policy on boxes and cylinders, a first-view-target episode, a clutter reset) runs in
+each baseline policy on boxes and cylinders, a first-view-target episode, a clutter attempt: reset,
+view 2, execute) runs in
 subprocesses with numpy's default kernels and with its AVX-512 and then every dispatchable
 feature off (``NPY_DISABLE_CPU_FEATURES``), and with OpenBLAS's other x86 kernels; the digests of
 every observation, reward and info must be bit-identical. Nothing here depends on which CPU runs

@@ -77,7 +77,7 @@ def _dispatchable(features: str) -> str:
     try:
         from numpy._core._multiarray_umath import __cpu_baseline__
     except ImportError:  # numpy < 2
-        from numpy.core._multiarray_umath import __cpu_baseline__
+        from numpy.core._multiarray_umath import __cpu_baseline__  # type: ignore[no-redef]
     baseline = set(__cpu_baseline__)
     return " ".join(f for f in features.split() if f not in baseline)
 
@@ -252,6 +252,15 @@ def episode_stream(episodes: int = 3, clutter: bool = True) -> dict[str, str]:
         try:
             obs, info = env.reset(seed=0)
             out["clutter_reset"] = digest((obs, _plain(info)))
+            clutter = env.unwrapped
+            view = clutter.step_index("smart")  # view 2, then execute: one whole attempt
+            if not obs["action_mask"][view]:
+                view = int(np.flatnonzero(obs["action_mask"])[0])
+            for event, action in (("clutter_view", view), ("clutter_execute", clutter.execute_action)):
+                obs, reward, terminated, truncated, info = env.step(action)
+                out[event] = digest((obs, reward, terminated, truncated, _plain(info)))
+                if terminated or truncated:
+                    break
         finally:
             env.close()
     return out
