@@ -146,7 +146,11 @@ def test_own_meshes_with_every_view(meshes, tmp_path):
         if a["view3"] is not None:
             assert "3" in a["strategy"] and 3 in taken
             assert (a["view3"] == "kept") == (3 in a["fallback"])
-            assert (a["grasp_view"] == 3) == (a["view3"] == "replaced")
+            assert (a["grasp_view"] == 3) == (a["view3"] in ("replaced", "registered"))
+            registered = any(
+                v["chosen"] and (v.get("registration") or {}).get("outcome") == "applied" for v in a["views"]
+            )
+            assert (a["view3"] == "registered") == registered
         if a["executed"]:
             assert a["grasp_view"] in taken and len(a["grasp_pose"]) == 16
             nearest = any(v["view"] == 3 and v["chosen"] and v.get("registration") is None for v in a["views"])
@@ -161,6 +165,7 @@ class _ViewRow:
     camera: list = field(default_factory=list)
     chosen: bool = False
     score: float | None = None
+    registration: dict | None = None
 
 
 def _attempt(**changes) -> Attempt:
@@ -204,6 +209,15 @@ def test_attempt_record_says_which_view_chose_the_grasp():
     assert none["views"][0]["height"] is None and none["no_grasp"] and "false_reason" not in none
     true = attempt_record("1", 0, 1, plan, _attempt(success=True, failure=None, intended_true=True), 3)
     assert "false_reason" not in true
+    # the alignment view moved the grasp by its registration, its score kept: registered, not replaced
+    views[1] = _ViewRow(3, True, [0.0, 0.1, 0.3], True, 5.0, {"outcome": "applied", "translation": 0.003})
+    plan.fallback = []
+    moved = attempt_record("1-3", 2, 6, plan, _attempt(), 4)
+    assert moved["grasp_view"] == 3 and moved["grasp_score"] == 5.0 and moved["view3"] == "registered"
+    assert moved["views"][1]["registration"]["outcome"] == "applied"
+    views[1] = _ViewRow(3, True, [0.0, 0.1, 0.3], False, None, {"outcome": "rejected", "reason": "fitness"})
+    plan.fallback = [3]
+    assert attempt_record("1-3", 2, 7, plan, _attempt(), 4)["view3"] == "kept"  # a rejected correction keeps it
 
 
 # ------------------------------------------------------------------ one-line errors

@@ -251,10 +251,11 @@ def test_sweep_and_report(tmp_path):
 def test_vgn_protocol_maps_names_and_settings(tmp_path):
     assert cr.runner_strategies("vgn-pile") == ["1", "1-2"]
     assert cr.runner_strategies("vgn-packed", ["smart"]) == ["1-2"]
-    with pytest.raises(ValueError):
-        cr.runner_strategies("vgn-pile", ["1-2-3"])
-    with pytest.raises(ValueError):
-        cr.runner_strategies("paper", ["fixed"])
+    assert cr.runner_strategies("vgn-pile", ["fixed", "1-3"]) == ["1", "1-3"]  # any other strategy is composed
+    with pytest.raises(ValueError, match="fixed, smart, 1-2-3, 1-2, 1-3, 1 or steps joined by"):
+        cr.runner_strategies("vgn-pile", ["smart+fixed"])
+    with pytest.raises(ValueError, match="play the same steps"):
+        cr.runner_strategies("vgn-pile", ["smart", "1-2"])
     cfg = cr.protocol_config("vgn-packed", error="none", num_objects=2, pool_size=4)
     assert (cfg.num_objects, cfg.layout, cfg.max_failures_in_row, cfg.max_empty) == (2, "packed", 2, 1)
     assert cfg.strategy.first_view == "fixed"
@@ -362,7 +363,7 @@ def test_cli_refuses_bad_arguments(tmp_path, capsys):
     from vpenv.cli import main
 
     args = ["experiment", "clutter", "--out", str(tmp_path), "--no-progress"]
-    assert main([*args, "--strategies", "fixed"]) == 2
+    assert main([*args, "--strategies", "1,bogus"]) == 2
     assert main([*args, "--error", "huge"]) == 2
     assert main([*args, "--protocol", "vgn-pile", "--layout", "packed"]) == 2
     assert main([*args, "--objects", "9", "--pool", "4"]) == 2
@@ -400,5 +401,13 @@ def test_diagnostics_split_the_attempts_by_what_the_views_did():
     assert d["median_pose_error_mm"] == pytest.approx(4.0)
     assert d["view3_replaced"] == {"attempts": 2, "successes": 1, "success_rate": 0.5}
     assert d["view3_kept"] == {"attempts": 1, "successes": 1, "success_rate": 1.0}
+    assert "view3_registered" not in d  # the paper's view 3 (no registration): as before
+    # a registering view 3: the attempts whose grasp it moved are registered, not replaced
+    moved = [attempt(True, [], 0.3, 0.001), attempt(False, [], 0.3, 0.001), attempt(True, [3], 0.3, 0.001)]
+    for a, outcome in zip(moved, ("applied", "applied", "rejected")):
+        a["views"][2].update(chosen=outcome == "applied", registration={"outcome": outcome})
+    r = cr.diagnostics(moved)
+    assert r["view3_registered"] == {"attempts": 2, "successes": 1, "success_rate": 0.5}
+    assert r["view3_replaced"]["attempts"] == 0 and r["view3_kept"]["attempts"] == 1
     assert d["view2_camera_low"]["attempts"] == 1 and d["view2_camera_high"]["attempts"] == 2
     assert d["intended_true_rate"] == pytest.approx(2 / 3)

@@ -279,8 +279,10 @@ def attempt_record(strategy: str, round_index: int, index: int, plan, attempt, o
     believed camera position's height over the table top, m; ``None`` when not reached),
     ``plan_ms``; from the plan: ``grasp_view`` (the view whose grasp was executed), ``grasp_score``
     (the detector's score of that grasp; ``None`` when view 3 chose an unscored candidate),
-    ``replaced_score`` (view 3 replaced a grasp: the score of the grasp it replaced), ``view3``
-    (``"replaced"``, ``"kept"``; ``None`` without view 3 or without a grasp), ``camera_pose`` (the believed pose of
+    ``replaced_score`` (view 3 chose the grasp: the score of the grasp before it), ``view3``
+    (``"registered"``: the alignment view moved the grasp by its registration, the score kept;
+    ``"replaced"``: view 3 took another grasp, e.g. the paper's closest candidate; ``"kept"``: the
+    grasp planned so far; ``None`` without view 3 or without a grasp), ``camera_pose`` (the believed pose of
     the camera of ``grasp_view``, row-major 4x4) and ``grasp_pose`` (the executed grasp in that
     view's believed frame); then the :class:`~vpenv.clutter.world.Attempt` fields, ``no_grasp``,
     ``grasp_ms`` and, for an executed grasp that is false on the meshes (``intended_true``
@@ -310,7 +312,7 @@ def attempt_record(strategy: str, round_index: int, index: int, plan, attempt, o
         "grasp_view": grasp_view,
         "grasp_score": float(chosen[-1].score) if grasp_view is not None and chosen[-1].score is not None else None,
         "replaced_score": float(scored[-1].score) if grasp_view == 3 and scored else None,
-        "view3": None if 3 not in numbers or grasp_view is None else ("replaced" if grasp_view == 3 else "kept"),
+        "view3": None if 3 not in numbers or grasp_view is None else _view3(chosen[-1]) if grasp_view == 3 else "kept",
         "camera_pose": _matrix(plan.view.believed) if grasp_view is not None and plan.view is not None else None,
         "grasp_pose": _matrix(plan.grasp) if grasp_view is not None else None,
     }
@@ -323,6 +325,13 @@ def attempt_record(strategy: str, round_index: int, index: int, plan, attempt, o
     if not attempt.intended_true:
         record["false_reason"] = "object_between" if attempt.object else "no_single_object"
     return record
+
+
+def _view3(record: Any) -> str:
+    """``"registered"`` when view record ``record`` (a view 3 that chose the grasp) applied its
+    registration, else ``"replaced"``."""
+    registration = getattr(record, "registration", None) or {}
+    return "registered" if registration.get("outcome") == "applied" else "replaced"
 
 
 def _matrix(value) -> list[float]:

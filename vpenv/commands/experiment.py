@@ -35,8 +35,11 @@ CLUTTER_DESCRIPTION = (
     "appended to OUT/records.jsonl as it finishes: run the same command again after a kill and it goes on "
     "from the finished rounds (another config in the same OUT is refused). --object-set SPEC (e.g. "
     "dir:FOLDER, boxes,cylinders; with --split) gives the piles your own objects, every one kept, and the "
-    "report says how many fit the Panda's 8 cm opening. Several --error presets = an error sweep: one sub-folder per preset, plus sweep.png / "
-    "sweep.md. --protocol vgn-pile / vgn-packed: the VGN/GIGA clutter-removal protocol (5 objects, fixed side "
+    "report says how many fit the Panda's 8 cm opening. --strategies also takes steps joined by '+' (e.g. "
+    "first+alignment-nearest, first+smart-map: the paper's own views 3 and 2), reported under those names; "
+    "the report sets 1-3 / 1-2-3 beside them and 1-2 beside first+smart-map when the run has both. Several "
+    "--error presets = an error sweep: one sub-folder per preset, plus sweep.png / sweep.md. --protocol "
+    "vgn-pile / vgn-packed: the VGN/GIGA clutter-removal protocol (5 objects, fixed side "
     "view; strategies fixed and smart; stop after 2 failed grasps in a row or no detection), GSR and DR beside "
     "GIGA's table; with --robot floating (the Panda hand alone, every view reachable) as the peers ran it."
 )
@@ -103,7 +106,9 @@ def add_clutter_arguments(sub) -> None:
     cl.add_argument(
         "--strategies",
         default=None,
-        help="comma-separated strategies (default: 1-2-3,1-2,1-3,1; with a vgn protocol fixed,smart)",
+        help="comma-separated strategies (default: 1-2-3,1-2,1-3,1; with a vgn protocol fixed,smart); also any "
+        "steps joined by '+', a first view first, e.g. first+smart-map+alignment-nearest (the paper's views 2 "
+        "and 3: smart-map ranks by the map alone, alignment-nearest takes the closest candidate)",
     )
     cl.add_argument("--rounds", type=int, default=None, help="rounds per strategy (default: paper 20, vgn 100)")
     cl.add_argument("--seed", type=int, default=0, help="seeds the piles, errors and attempts (default: 0)")
@@ -187,7 +192,7 @@ def run_clutter_command(args: argparse.Namespace) -> int:
     from vpenv.experiments.clutter_report import (
         PROTOCOLS,
         protocol_config,
-        runner_strategies,
+        resolve_strategies,
         sweep,
         table2_markdown,
         table3_markdown,
@@ -205,18 +210,16 @@ def run_clutter_command(args: argparse.Namespace) -> int:
     if error:
         return fail(error)
     proto = PROTOCOLS[args.protocol]
-    names = (
-        list(proto.strategies)
-        if args.strategies is None
-        else [s.strip() for s in args.strategies.split(",") if s.strip()]
-    )
+    given = None if args.strategies is None else [s.strip() for s in args.strategies.split(",") if s.strip()]
+    names: list[str] = list(proto.strategies) if given is None else given
     presets = list(dict.fromkeys(p.strip() for p in args.error.split(",") if p.strip()))
     rounds = proto.rounds if args.rounds is None else args.rounds
     if args.split is not None and args.object_set is None:
         return fail("--split needs --object-set (the default fitting pool takes objects of every split)")
     split = args.split or "test"
     try:
-        runners = runner_strategies(args.protocol, names)
+        resolved = resolve_strategies(args.protocol, given)  # composed strategies by their own names
+        names, runners = list(resolved), list(resolved.values())
         if not presets:
             raise ValueError("--error needs at least one preset")
         if isinstance(rounds, bool) or rounds < 1:

@@ -39,6 +39,8 @@ from vpenv.experiments.clutter_report import (
     table2_markdown,
     table3_markdown,
     vgn_table_markdown,
+    view2_variants_markdown,
+    view3_variants_markdown,
 )
 from vpenv.experiments.paired import PairedDifference, Verdict, combined_verdict
 from vpenv.robot import ERROR_PRESETS
@@ -174,7 +176,19 @@ def _diagnostic_findings(s: Mapping[str, Any]) -> list[dict[str, Any]]:
         )
     )
     for n, d in diag.items():
-        if "view3_replaced" in d:
+        if "view3_registered" in d:
+            replaced = d.get("view3_replaced") or {}
+            out.append(
+                _item(
+                    f"{n}: success when the alignment view registered the grasp (moved it by the correction "
+                    "of its cloud, the score kept) vs when it kept the grasp planned so far (the correction "
+                    "rejected, the moved grasp not plannable, or the view not reached)",
+                    None,
+                    f"registered {_share(d['view3_registered'])}, kept {_share(d['view3_kept'])}"
+                    + (f", replaced by another grasp {_share(replaced)}" if replaced.get("attempts") else ""),
+                )
+            )
+        elif "view3_replaced" in d:
             out.append(
                 _item(
                     f"{n}: success when the alignment view replaced the grasp by its closest candidate vs when "
@@ -363,6 +377,42 @@ def _config_line(res: Mapping[str, Any]) -> str:
     )
 
 
+#: What the variants' sections say (:func:`_variant_sections`).
+VIEW3_NOTE = (
+    "The alignment view (step `alignment`, in 1-3 and 1-2-3) registers the cloud it sees onto the one the "
+    "grasp was chosen on and moves the grasp by that correction, keeping its score; the paper's view 3 (step "
+    "`alignment-nearest`) takes the plannable candidate closest to the grasp, unscored. Per strategy over its "
+    "executed attempts: the views 3 reached and what each did (a correction applied, rejected, or kept "
+    "because the moved grasp was not plannable; the paper's takes a candidate or finds none close), the median "
+    "size of the applied corrections at the grasp centre; then the paired differences over rounds "
+    "(percentage points, 95% bootstrap intervals as above)."
+)
+VIEW2_NOTE = (
+    "Visibility goes beyond the paper: its smart view ranks the directions by the viewpoint map alone (step "
+    "`smart-map`); the step `smart` (in 1-2 and 1-2-3) tries only cameras at least 0.2 m above the table and "
+    "ranks them by the map and the target's line of sight through the cloud seen so far. Per strategy over its "
+    "executed attempts: the views 2 reached, the share whose camera stood below 0.2 m, and the median fraction "
+    "of the target's samples in line of sight from the chosen camera (the map alone measures none: `-`); then "
+    "the paired differences over rounds."
+)
+
+
+def _variant_sections(records: Sequence[Mapping[str, Any]] | None, res: Mapping[str, Any]) -> list[str]:
+    """The sections that set a view's variants side by side (view 3: registration vs the paper's
+    nearest candidate; view 2: visibility vs the map alone) when the run played both of a pair
+    and has its round records."""
+    if records is None:
+        return []
+    lines: list[str] = []
+    view3 = view3_variants_markdown(records, res)
+    if view3 is not None:
+        lines += ["### View 3: registration vs the paper's nearest candidate", "", VIEW3_NOTE, "", view3, ""]
+    view2 = view2_variants_markdown(records, res)
+    if view2 is not None:
+        lines += ["### View 2: visibility vs the map alone", "", VIEW2_NOTE, "", view2, ""]
+    return lines
+
+
 def write_report(
     path: str | os.PathLike,
     result_dirs: Sequence[str | os.PathLike],
@@ -432,6 +482,7 @@ def write_report(
                 registration_markdown(corrections),
                 "",
             ]
+        lines += _variant_sections(records[d], res)
         for name in ("success_rate.png", "failures_by_type.png"):
             if (d / name).is_file():
                 lines.append(f"![{name}]({_link(d / name, report_dir)})")

@@ -23,6 +23,11 @@ def _figure(size: tuple[float, float]):
     return Figure(figsize=size, dpi=120)
 
 
+def _labels(names: list[str]) -> list[str]:
+    """Tick labels of strategy names, a composed one broken after each ``+`` so they stay apart."""
+    return [n.replace("+", "+\n") for n in names]
+
+
 def _save(fig, path: str | os.PathLike) -> Path:
     """Lay ``fig`` out tightly and write it to ``path`` (the format from its suffix); the path."""
     fig.tight_layout()
@@ -48,7 +53,7 @@ def plot_success(results: Mapping[str, Any], path: str | os.PathLike) -> Path:
         if key == "success" and paper_protocol:
             px = [i for i, n in enumerate(names) if n in PAPER_TABLE2]
             ax.plot(px, [PAPER_TABLE2[names[i]][2] for i in px], "rx", ms=9, mew=2, label="paper (Table II)")
-        ax.set_xticks(x, names)
+        ax.set_xticks(x, _labels(names))
         ax.set_ylim(0.0, 1.3)
         ax.set_yticks(np.linspace(0.0, 1.0, 6))
         ax.set_ylabel(label)
@@ -88,7 +93,7 @@ def plot_failures(results: Mapping[str, Any], path: str | os.PathLike) -> Path:
                 label=f"{kind} (paper)",
             )
             paper_bottom += paper
-    ax.set_xticks(x, names)
+    ax.set_xticks(x, _labels(names))
     ax.set_xlabel("strategy" + (" (left: this run, right hatched: paper)" if paper_protocol else ""))
     ax.set_ylabel("failed grasps")
     ax.legend(fontsize=7, ncol=2)

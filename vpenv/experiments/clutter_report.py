@@ -35,7 +35,13 @@ Protocols (:data:`PROTOCOLS`): ``paper`` (Sec. VI: 10 objects of 25, a random fi
 strategies 1-2-3, 1-2, 1-3, 1) and the VGN/GIGA clutter-removal protocol ``vgn-pile`` /
 ``vgn-packed`` (5 objects, the fixed side view; ``fixed`` = strategy ``1``, ``smart`` = ``1-2``;
 a round ends after 2 failed grasps in a row, when detection finds nothing, or when the table is
-clear).
+clear). Any protocol also plays composed strategies, steps joined by ``+`` with a first view first
+(:func:`resolve_strategies`: ``first+smart-map+alignment-nearest`` is the paper's own 1-2-3), each
+under its own name in every table, pair and plot (the paper's columns stay empty for them).
+
+Variants side by side (:func:`view3_variants_markdown`, :func:`view2_variants_markdown`): view 3
+by registration against the paper's nearest candidate (:data:`VIEW3_VARIANTS`) and view 2 with
+visibility against the map alone (:data:`VIEW2_VARIANTS`), for the pairs a run played both of.
 """
 
 from __future__ import annotations
@@ -52,6 +58,7 @@ from typing import Any
 import numpy as np
 
 from vpenv.clutter import FAILURE_TYPES, OTHER_CAUSES, STRATEGIES, ClutterConfig, StrategyParams
+from vpenv.clutter.steps import DEFAULT_STEPS, PAPER_STRATEGIES, parse_strategy, strategy_name, strategy_steps
 from vpenv.experiments.clutter_numbers import (
     PAPER_ORDER,
     PAPER_TABLE2,
@@ -87,7 +94,8 @@ class Protocol:
 
     Attributes:
         name: ``paper``, ``vgn-pile`` or ``vgn-packed``.
-        strategies: report name -> the runner's strategy (:data:`vpenv.clutter.STRATEGIES`).
+        strategies: report name -> the runner's strategy (:data:`vpenv.clutter.STRATEGIES`); a
+            run may also play any composed strategy (:func:`resolve_strategies`).
         num_objects: objects per pile by default.
         layout: the pile layout (``None``: any, default ``pile``).
         first_view: :attr:`StrategyParams.first_view`.
@@ -157,15 +165,55 @@ def protocol_config(
     )
 
 
+def composed_strategy(name: str, strategy: str) -> str:
+    """The runner's (and the report's) name of ``strategy`` played under protocol ``name`` when
+    it is not one of the protocol's names: a paper name (``1-3``) as it is, steps joined by
+    ``+`` (:func:`vpenv.clutter.steps.strategy_steps`, a first view first) as
+    :func:`~vpenv.clutter.steps.strategy_name` joins them (``first + smart-map`` ->
+    ``first+smart-map``). A one-line ``ValueError`` naming the known steps otherwise."""
+    p = protocol(name)
+    try:
+        parse_strategy(strategy)
+    except ValueError:
+        raise ValueError(
+            f"unknown strategy {strategy!r} for protocol {name}: use {', '.join(p.strategies)}"
+            + ("" if name == "paper" else f", {', '.join(STRATEGIES)}")
+            + f" or steps joined by '+', a first view first, e.g. first+smart-map+alignment-nearest "
+            f"(steps: {', '.join(DEFAULT_STEPS)})"
+        ) from None
+    return strategy if strategy in PAPER_STRATEGIES else strategy_name(strategy_steps(strategy))
+
+
+def resolve_strategies(name: str, strategies: Sequence[str] | None = None) -> dict[str, str]:
+    """Report name -> the runner's strategy name (what :func:`run_clutter` takes) of
+    ``strategies`` (default: all of protocol ``name``'s): a protocol's name maps to its runner
+    (``fixed`` -> ``1``), any other strategy is composed (:func:`composed_strategy`) and is its
+    own runner. A one-line ``ValueError`` for an unknown strategy, none at all, or two names
+    that play the same steps."""
+    p = protocol(name)
+    names = list(p.strategies) if strategies is None else [str(s).strip() for s in strategies]
+    if not names:
+        raise ValueError(f"protocol {name} needs at least one strategy")
+    out: dict[str, str] = {}
+    steps: dict[tuple[str, ...], str] = {}
+    for s in names:
+        report = s if s in p.strategies else composed_strategy(name, s)
+        runner = p.strategies.get(report, report)
+        key = strategy_steps(runner)
+        if key in steps:
+            raise ValueError(
+                f"strategies {steps[key]} and {report} play the same steps ({strategy_name(key)}); give one of them"
+            )
+        steps[key] = report
+        out[report] = runner
+    return out
+
+
 def runner_strategies(name: str, strategies: Sequence[str] | None = None) -> list[str]:
     """The runner's strategy names (what :func:`run_clutter` takes) of the report names
-    ``strategies`` (default: all of protocol ``name``'s), e.g. ``fixed`` -> ``1``."""
-    p = protocol(name)
-    names = list(p.strategies) if strategies is None else list(strategies)
-    unknown = [s for s in names if s not in p.strategies]
-    if unknown or not names:
-        raise ValueError(f"protocol {name} has the strategies {', '.join(p.strategies)}; got {names}")
-    return [p.strategies[s] for s in names]
+    ``strategies`` (default: all of protocol ``name``'s), e.g. ``fixed`` -> ``1``; a composed
+    strategy is its own (:func:`resolve_strategies`)."""
+    return list(resolve_strategies(name, strategies).values())
 
 
 def config_from_dict(d: Mapping[str, Any]) -> ClutterConfig:
@@ -260,8 +308,11 @@ def diagnostics(executed: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
       kinematic and calibration error did to the grasp; 0 without error);
     * ``intended_true_rate`` / ``executed_true_rate``: attempts whose intended / executed grasp
       is true on the meshes;
-    * ``view3_replaced`` / ``view3_kept``: attempts where the alignment view replaced the grasp
-      by its closest candidate / found none and kept the grasp planned so far;
+    * ``view3_replaced`` / ``view3_kept``: attempts where view 3 replaced the grasp by another
+      (the paper's alignment view: its closest candidate) / did not change it and kept the grasp
+      planned so far; with a registering alignment view (its records carry a ``registration``)
+      also ``view3_registered``: attempts whose grasp it moved by the registration, its score
+      kept (those are not in ``view3_replaced``);
     * ``view2_camera_low`` / ``view2_camera_high``: attempts whose smart view's camera stood
       below / at or above 0.2 m over the table.
     """
@@ -281,12 +332,30 @@ def diagnostics(executed: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
         "executed_true_rate": _rate(sum(1 for a in executed if a.get("executed_true")), n),
     }
     if any(took(a, 3) for a in executed):
-        out["view3_replaced"] = _split(executed, lambda a: took(a, 3) and 3 not in a.get("fallback", []))
+        changed = [a for a in executed if took(a, 3) and 3 not in a.get("fallback", [])]
+        out["view3_replaced"] = _split(changed, lambda a: not registered(a))
+        if any(isinstance(v.get("registration"), Mapping) for a in executed for v in _views(a, 3)):
+            out["view3_registered"] = _split(changed, registered)
         out["view3_kept"] = _split(executed, lambda a: 3 in a.get("fallback", []))
     if any(took(a, 2) for a in executed):
         out["view2_camera_low"] = _split(executed, lambda a: took(a, 2) and camera_z(a) < 0.2)
         out["view2_camera_high"] = _split(executed, lambda a: took(a, 2) and camera_z(a) >= 0.2)
     return out
+
+
+def _views(a: Mapping[str, Any], view: int) -> list[Mapping[str, Any]]:
+    """The records of ``a``'s views numbered ``view`` that were reached."""
+    return [v for v in a.get("views") or () if v.get("view") == view and v.get("reachable")]
+
+
+def registered(a: Mapping[str, Any]) -> bool:
+    """Whether attempt ``a``'s grasp is the one the alignment view moved by its registration
+    (the last view that chose a grasp is a view 3 whose correction was applied)."""
+    chosen = [v for v in a.get("views") or () if v.get("chosen")]
+    if not chosen or chosen[-1].get("view") != 3:
+        return False
+    reg = chosen[-1].get("registration")
+    return isinstance(reg, Mapping) and reg.get("outcome") == "applied"
 
 
 def _timings(records: Sequence[Mapping[str, Any]]) -> dict[str, float]:
@@ -305,13 +374,19 @@ def _timings(records: Sequence[Mapping[str, Any]]) -> dict[str, float]:
     }
 
 
-def _names(protocol_name: str, records: Sequence[Mapping[str, Any]], strategies: Sequence[str] | None) -> list[str]:
+def _names(
+    protocol_name: str, records: Sequence[Mapping[str, Any]], strategies: Sequence[str] | None
+) -> dict[str, str]:
+    """Report name -> runner of ``strategies`` (:func:`resolve_strategies`); without them, the
+    protocol's strategies present in ``records`` in its order, then the other strategies
+    present (composed ones, their own names) in the order they first appear."""
+    if strategies is not None:
+        return resolve_strategies(protocol_name, strategies)
     p = protocol(protocol_name)
-    present = {r["strategy"] for r in records}
-    if strategies is None:
-        return [name for name, runner in p.strategies.items() if runner in present]
-    runner_strategies(protocol_name, strategies)  # validates
-    return list(strategies)
+    present = list(dict.fromkeys(str(r["strategy"]) for r in records))
+    out = {name: runner for name, runner in p.strategies.items() if runner in present}
+    out.update({s: s for s in present if s not in out.values() and s not in out})
+    return out
 
 
 def _sorted_records(records: Sequence[Mapping[str, Any]], runners: Sequence[str]) -> list[Mapping[str, Any]]:
@@ -338,25 +413,24 @@ def summarise(
     pool's objects fit the hand's opening), kept under ``"pool"``.
     """
     cfg = config if isinstance(config, ClutterConfig) else config_from_dict(config)
-    p = protocol(protocol_name)
     names = _names(protocol_name, records, strategies)
     by_runner: dict[str, list[Mapping[str, Any]]] = {}
-    for r in _sorted_records(records, [p.strategies[n] for n in names]):
+    for r in _sorted_records(records, list(names.values())):
         by_runner.setdefault(r["strategy"], []).append(r)
     rounds = sorted({int(r["round"]) for r in records})
     results: dict[str, Any] = {
         "config": {
             **cfg.to_dict(),
             "protocol": protocol_name,
-            "strategies": names,
-            "strategy_names": {n: p.strategies[n] for n in names},
+            "strategies": list(names),
+            "strategy_names": dict(names),
             "rounds": len(rounds),
             "first_round": rounds[0] if rounds else 0,
         },
-        "strategies": {n: summarise_strategy(by_runner.get(p.strategies[n], [])) for n in names},
+        "strategies": {n: summarise_strategy(by_runner.get(runner, [])) for n, runner in names.items()},
         "timings": {
             "wall_seconds": None if wall_seconds is None else float(wall_seconds),
-            "strategies": {n: _timings(by_runner.get(p.strategies[n], [])) for n in names},
+            "strategies": {n: _timings(by_runner.get(runner, [])) for n, runner in names.items()},
         },
     }
     if pool is not None:
@@ -527,21 +601,27 @@ def paired_differences(
     *,
     resamples: int = BOOTSTRAP_RESAMPLES,
     seed: int = BOOTSTRAP_SEED,
+    pairs: Sequence[tuple[str, str]] | None = None,
 ) -> dict[tuple[str, str, str], PairedDifference]:
     """``(measure, A, B) -> rate_A - rate_B`` with its bootstrap interval over the rounds both
     played (:func:`vpenv.experiments.paired.paired_difference`), for every pair of
-    :func:`strategy_pairs` of ``results``' strategies that both have a denominator (attempts,
-    or objects poured); ``records`` are the run's round records (:func:`load_records`)."""
+    :func:`strategy_pairs` of ``results``' strategies (or the pairs ``pairs`` of them) that both
+    have a denominator (attempts, or objects poured); ``records`` are the run's round records
+    (:func:`load_records`)."""
     unknown = [m for m in measures if m not in PAIRED_MEASURES]
     if unknown:
         raise ValueError(f"unknown paired measure(s) {unknown}; choose from {', '.join(PAIRED_MEASURES)}")
     cfg = results["config"]
     names = list(results["strategies"])
+    if pairs is not None:
+        missing = sorted({n for pair in pairs for n in pair} - set(names))
+        if missing:
+            raise ValueError(f"no such strategy in the results: {', '.join(missing)}")
     counts = round_counts(records, {n: cfg.get("strategy_names", {}).get(n, n) for n in names})
     out: dict[tuple[str, str, str], PairedDifference] = {}
     for measure in measures:
         event, total, _ = PAIRED_MEASURES[measure]
-        for a, b in strategy_pairs(names):
+        for a, b in strategy_pairs(names) if pairs is None else pairs:
             rounds = sorted(set(counts[a]) & set(counts[b]))
             ca, cb = [counts[a][r] for r in rounds], [counts[b][r] for r in rounds]
             if not rounds or not sum(c[total] for c in ca) or not sum(c[total] for c in cb):
@@ -660,7 +740,9 @@ def registration_summary(
     found: dict[str, list[Mapping[str, Any]]] = {}
     for r in records:
         name = runner_to_name.get(r["strategy"])
-        for a in r["attempts"] if name is not None else ():
+        if name is None:
+            continue
+        for a in r["attempts"]:
             for v in a.get("views") or ():
                 reg = v.get("registration")
                 if isinstance(reg, Mapping) and reg.get("outcome") is not None:
@@ -706,6 +788,190 @@ def registration_markdown(summary: Mapping[str, Mapping[str, Any]]) -> str:
             f"| {name} | {s['views']} | {shares} | {_fmt(s['translation_mm'], 1)} | {_fmt(s['rotation_deg'], 1)} |"
         )
     return "\n".join(lines)
+
+
+# -- variants side by side ----------------------------------------------------------------------
+#: View 3 with registration against the paper's nearest candidate, as step lists ``(ours,
+#: the paper's)``: ``1-3`` vs ``first+alignment-nearest``, ``1-2-3`` vs the paper's 1-2-3.
+VIEW3_VARIANTS: tuple[tuple[tuple[str, ...], tuple[str, ...]], ...] = (
+    (("first", "alignment"), ("first", "alignment-nearest")),
+    (("first", "smart", "alignment"), ("first", "smart-map", "alignment-nearest")),
+)
+#: View 2 with visibility against the map alone: ``1-2`` vs ``first+smart-map``.
+VIEW2_VARIANTS: tuple[tuple[tuple[str, ...], tuple[str, ...]], ...] = ((("first", "smart"), ("first", "smart-map")),)
+#: The smart view's camera height (m over the table) below which it counts as low.
+LOW_CAMERA = 0.2
+
+
+def variant_pairs(
+    results: Mapping[str, Any], variants: Sequence[tuple[tuple[str, ...], tuple[str, ...]]]
+) -> list[tuple[str, str]]:
+    """The report names ``(A, B)`` of the ``variants`` (pairs of step lists) that ``results``
+    has both of, matched by their steps (``1-3`` and ``first+alignment`` are the same)."""
+    runners = results["config"].get("strategy_names", {})
+    steps: dict[tuple[str, ...], str] = {}
+    for name in results["strategies"]:
+        try:
+            steps.setdefault(strategy_steps(runners.get(name, name)), name)
+        except ValueError:  # a name no step list spells (records of another registry)
+            continue
+    return [(steps[a], steps[b]) for a, b in variants if a in steps and b in steps]
+
+
+def _executed(records: Sequence[Mapping[str, Any]], runner: str) -> list[Mapping[str, Any]]:
+    return [a for r in records if r["strategy"] == runner for a in r["attempts"] if a["executed"]]
+
+
+def _counts(s: Mapping[str, Any], kind: str) -> str:
+    n = s["attempts"]
+    return f"{s['failures_by_type'][kind]} ({_rate(s['failures_by_type'][kind], n):.2f})"
+
+
+def view3_outcomes(attempts: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
+    """What view 3 did in ``attempts`` (executed ones): per view 3 reached, its registration's
+    ``outcome`` (``applied`` / ``rejected`` / ``kept``) or, without a registration, ``replaced``
+    (it took a candidate) or ``none`` (it found none close); ``reached``, ``outcomes`` counted,
+    and the median ``translation_mm`` and ``rotation_deg`` of the applied corrections."""
+    outcomes: dict[str, int] = {}
+    applied: list[Mapping[str, Any]] = []
+    reached = 0
+    for a in attempts:
+        for v in _views(a, 3):
+            reached += 1
+            reg = v.get("registration")
+            if isinstance(reg, Mapping) and reg.get("outcome") is not None:
+                outcome = str(reg["outcome"])
+                if outcome == "applied":
+                    applied.append(reg)
+            else:
+                outcome = "replaced" if v.get("chosen") else "none"
+            outcomes[outcome] = outcomes.get(outcome, 0) + 1
+    order = ("applied", "rejected", "kept", "replaced", "none")
+    return {
+        "reached": reached,
+        "outcomes": {k: outcomes[k] for k in (*order, *sorted(set(outcomes) - set(order))) if k in outcomes},
+        "translation_mm": _median_of(applied, "translation", 1000.0),
+        "rotation_deg": _median_of(applied, "rotation_deg"),
+    }
+
+
+def view2_outcomes(attempts: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
+    """Where view 2 looked from in ``attempts`` (executed ones): ``reached``, ``low`` (camera
+    below :data:`LOW_CAMERA` over the table), ``visible`` (views with a visibility record) and
+    the median ``visible_fraction`` of those (``None`` without one: the map alone measures no
+    line of sight)."""
+    reached = low = 0
+    fractions: list[float] = []
+    for a in attempts:
+        for v in _views(a, 2):
+            reached += 1
+            height = v.get("height")
+            camera = v.get("camera") or []
+            z = height if isinstance(height, (int, float)) else (camera[2] if len(camera) == 3 else None)
+            if z is not None and float(z) < LOW_CAMERA:
+                low += 1
+            vis = v.get("visibility")
+            if isinstance(vis, Mapping) and isinstance(vis.get("visible"), (int, float)):
+                fractions.append(float(vis["visible"]))
+    finite = [x for x in fractions if np.isfinite(x)]
+    return {
+        "reached": reached,
+        "low": low,
+        "visible": len(finite),
+        "visible_fraction": float(np.median(finite)) if finite else None,
+    }
+
+
+def _share_cell(k: int, n: int) -> str:
+    return "-" if not n else f"{k}/{n} ({100 * k / n:.0f}%)"
+
+
+def _outcome_cell(o: Mapping[str, Any], outcome: str, applies: bool) -> str:
+    """The share of :func:`view3_outcomes` ``o``'s views with ``outcome``; ``-`` where the
+    strategy's view 3 cannot have it (``applies`` false) and none had it."""
+    k = o["outcomes"].get(outcome, 0)
+    return _share_cell(k, o["reached"]) if applies or k else "-"
+
+
+def _differences_table(paired: Mapping[tuple[str, str, str], PairedDifference]) -> str:
+    head = "| A minus B | measure | rounds | A | B | difference, points [95% CI] |"
+    lines = [head, "|" + "---|" * (head.count("|") - 1)]
+    for (measure, a, b), d in paired.items():
+        lines.append(
+            f"| {a} minus {b} | {PAIRED_MEASURES[measure][2]} | {d.rounds} | {_share_of(d.events_a, d.attempts_a)} | "
+            f"{_share_of(d.events_b, d.attempts_b)} | {difference_ci(d)} |"
+        )
+    return "\n".join(lines)
+
+
+def _pair_differences(
+    records: Sequence[Mapping[str, Any]], results: Mapping[str, Any], pairs: Sequence[tuple[str, str]]
+) -> dict[tuple[str, str, str], PairedDifference]:
+    """The paired differences of ``pairs`` (success, ``fk``, ``grasp``), pair by pair."""
+    out: dict[tuple[str, str, str], PairedDifference] = {}
+    for pair in pairs:
+        found = paired_differences(records, results, REPORT_MEASURES, pairs=[pair])
+        out.update({key: found[key] for m in REPORT_MEASURES for key in [(m, *pair)] if key in found})
+    return out
+
+
+def view3_variants_markdown(records: Sequence[Mapping[str, Any]], results: Mapping[str, Any]) -> str | None:
+    """View 3 by registration beside the paper's nearest candidate (:data:`VIEW3_VARIANTS`), or
+    ``None`` when ``results`` lacks both strategies of every pair: per strategy the success rate,
+    ``fk`` and ``grasp`` failures, attempts, what its views 3 did (:func:`view3_outcomes`) and
+    the median size of the applied corrections; then the paired differences of each pair."""
+    pairs = variant_pairs(results, VIEW3_VARIANTS)
+    if not pairs:
+        return None
+    runners = results["config"].get("strategy_names", {})
+    head = (
+        "| strategy | view 3 | rounds | attempts | success rate [95% CI] | fk failures (per attempt) | "
+        "grasp failures (per attempt) | views 3 reached | applied | rejected | kept | candidate taken | "
+        "none close | applied: median translation, mm | applied: median rotation, deg |"
+    )
+    lines = [head, "|" + "---|" * (head.count("|") - 1)]
+    for name in dict.fromkeys(n for pair in pairs for n in pair):
+        s = results["strategies"][name]
+        o = view3_outcomes(_executed(records, runners.get(name, name)))
+        steps = strategy_steps(runners.get(name, name))
+        kind = "nearest candidate (paper)" if "alignment-nearest" in steps else "registration"
+        registering = "alignment" in steps
+        choosing = any(n == 3 and step != "alignment" for step, n in zip(steps, parse_strategy(steps)))
+        cells = " | ".join(_outcome_cell(o, k, registering) for k in ("applied", "rejected", "kept"))
+        nearest = " | ".join(_outcome_cell(o, k, choosing) for k in ("replaced", "none"))
+        lines.append(
+            f"| {name} | {kind} | {s['rounds']} | {s['attempts']} | {rate_ci(s)} | {_counts(s, 'fk')} | "
+            f"{_counts(s, 'grasp')} | {o['reached']} | {cells} | {nearest} | {_fmt(o['translation_mm'], 1)} | "
+            f"{_fmt(o['rotation_deg'], 1)} |"
+        )
+    paired = _pair_differences(records, results, pairs)
+    return "\n".join(lines) + ("\n\n" + _differences_table(paired) if paired else "")
+
+
+def view2_variants_markdown(records: Sequence[Mapping[str, Any]], results: Mapping[str, Any]) -> str | None:
+    """View 2 with visibility beside the map alone (:data:`VIEW2_VARIANTS`), or ``None`` when
+    ``results`` lacks both strategies: per strategy the success rate, the share of its views 2
+    whose camera stood below :data:`LOW_CAMERA` and the median visible fraction
+    (:func:`view2_outcomes`); then the paired differences."""
+    pairs = variant_pairs(results, VIEW2_VARIANTS)
+    if not pairs:
+        return None
+    runners = results["config"].get("strategy_names", {})
+    head = (
+        "| strategy | view 2 | rounds | attempts | success rate [95% CI] | views 2 reached | "
+        f"camera below {LOW_CAMERA:.1f} m | median visible fraction |"
+    )
+    lines = [head, "|" + "---|" * (head.count("|") - 1)]
+    for name in dict.fromkeys(n for pair in pairs for n in pair):
+        s = results["strategies"][name]
+        o = view2_outcomes(_executed(records, runners.get(name, name)))
+        kind = "map alone (paper)" if "smart-map" in strategy_steps(runners.get(name, name)) else "map and visibility"
+        lines.append(
+            f"| {name} | {kind} | {s['rounds']} | {s['attempts']} | {rate_ci(s)} | {o['reached']} | "
+            f"{_share_cell(o['low'], o['reached'])} | {_fmt(o['visible_fraction'], 2)} |"
+        )
+    paired = _pair_differences(records, results, pairs)
+    return "\n".join(lines) + ("\n\n" + _differences_table(paired) if paired else "")
 
 
 # -- plots -------------------------------------------------------------------------------------
@@ -766,8 +1032,7 @@ def write_outputs(
         wall_seconds=wall_seconds,
         pool=pool,
     )
-    p = protocol(protocol_name)
-    ordered = _sorted_records(records, [p.strategies[n] for n in results["config"]["strategies"]])
+    ordered = _sorted_records(records, list(results["config"]["strategy_names"].values()))
     _jsonl(out / "rounds.jsonl", ({k: v for k, v in r.items() if k != "attempts"} for r in ordered))
     _jsonl(out / "attempts.jsonl", (a for r in ordered for a in r["attempts"]))
     _jsonl_gz(out / "attempts.jsonl.gz", (a for r in ordered for a in r["attempts"]))
@@ -856,9 +1121,12 @@ __all__ = [
     "PAIR_ORDER",
     "PROTOCOLS",
     "REPORT_MEASURES",
+    "VIEW2_VARIANTS",
+    "VIEW3_VARIANTS",
     "Protocol",
     "attempts_line",
     "bootstrap_note",
+    "composed_strategy",
     "config_from_dict",
     "deterministic_view",
     "difference_ci",
@@ -872,8 +1140,10 @@ __all__ = [
     "points",
     "protocol",
     "protocol_config",
+    "registered",
     "registration_markdown",
     "registration_summary",
+    "resolve_strategies",
     "round_counts",
     "runner_strategies",
     "strategy_pairs",
@@ -885,6 +1155,11 @@ __all__ = [
     "table3_markdown",
     "tables_markdown",
     "trimmed",
+    "variant_pairs",
     "vgn_table_markdown",
+    "view2_outcomes",
+    "view2_variants_markdown",
+    "view3_outcomes",
+    "view3_variants_markdown",
     "write_outputs",
 ]
