@@ -204,3 +204,15 @@ def test_findings_say_what_view_3_did():
     # half the attempts moved by the registration / a candidate taken, the other half kept
     assert sum(bool(re.fullmatch(r"registered \d+/16 = [.\d]+, kept \d+/16 = [.\d]+", e)) for e in items) == 1, items
     assert sum(bool(re.fullmatch(r"replaced \d+/16 = [.\d]+, kept \d+/16 = [.\d]+", e)) for e in items) == 1, items
+
+
+def test_composed_names_are_slanted_under_the_bars():
+    from matplotlib.figure import Figure
+
+    from vpenv.experiments.clutter_plots import _strategy_ticks
+
+    for names, angle in ((["1-2-3", "1"], 0.0), (["1", "first+smart-map+alignment-nearest"], 30.0)):
+        ax = Figure().subplots()
+        _strategy_ticks(ax, np.arange(len(names)), names)
+        labels = ax.get_xticklabels()
+        assert [t.get_text() for t in labels] == names and {t.get_rotation() for t in labels} == {angle}

@@ -23,9 +23,13 @@ def _figure(size: tuple[float, float]):
     return Figure(figsize=size, dpi=120)
 
 
-def _labels(names: list[str]) -> list[str]:
-    """Tick labels of strategy names, a composed one broken after each ``+`` so they stay apart."""
-    return [n.replace("+", "+\n") for n in names]
+def _strategy_ticks(ax, x, names: list[str]) -> None:
+    """Strategy names under the bars; with composed ones (steps joined by ``+``) slanted and
+    smaller, so that long names stay apart."""
+    if not any("+" in n for n in names):
+        ax.set_xticks(x, names)
+        return
+    ax.set_xticks(x, names, rotation=30, ha="right", rotation_mode="anchor", fontsize=7)
 
 
 def _save(fig, path: str | os.PathLike) -> Path:
@@ -53,7 +57,7 @@ def plot_success(results: Mapping[str, Any], path: str | os.PathLike) -> Path:
         if key == "success" and paper_protocol:
             px = [i for i, n in enumerate(names) if n in PAPER_TABLE2]
             ax.plot(px, [PAPER_TABLE2[names[i]][2] for i in px], "rx", ms=9, mew=2, label="paper (Table II)")
-        ax.set_xticks(x, _labels(names))
+        _strategy_ticks(ax, x, names)
         ax.set_ylim(0.0, 1.3)
         ax.set_yticks(np.linspace(0.0, 1.0, 6))
         ax.set_ylabel(label)
@@ -93,7 +97,7 @@ def plot_failures(results: Mapping[str, Any], path: str | os.PathLike) -> Path:
                 label=f"{kind} (paper)",
             )
             paper_bottom += paper
-    ax.set_xticks(x, _labels(names))
+    _strategy_ticks(ax, x, names)
     ax.set_xlabel("strategy" + (" (left: this run, right hatched: paper)" if paper_protocol else ""))
     ax.set_ylabel("failed grasps")
     ax.legend(fontsize=7, ncol=2)
