@@ -197,3 +197,11 @@ def test_view_corrections_are_tabled_when_the_views_recorded_them(tmp_path):
     cr.write_outputs(records, ClutterConfig(num_objects=3, pool_size=6), tmp_path, plots=False)
     report = cf.write_report(tmp_path / "report.md", [tmp_path]).read_text()
     assert "### View corrections" in report and "| 1-3 | 4 | 2 (50%)" in report
+
+
+def test_a_run_made_before_the_views_options_says_it_played_the_papers_views():
+    from vpenv.experiments.clutter_findings import _steps_note
+
+    old = {"strategy": {"first_view": "random", "smart_map": "tp_minus_fp"}}
+    assert "`smart-map` and `alignment-nearest`" in _steps_note(old)
+    assert _steps_note({"strategy": {"align_mode": "register", "smart_visibility": True}}) == ""

@@ -374,6 +374,19 @@ def _config_line(res: Mapping[str, Any]) -> str:
             else ""
         )
         + _pool_fit(res)
+        + _steps_note(c)
+    )
+
+
+def _steps_note(config: Mapping[str, Any]) -> str:
+    """What a run made before the views' options existed played (its 1-2 and 1-3 are today's
+    ``first+smart-map`` and ``first+alignment-nearest``)."""
+    strategy = config.get("strategy") or {}
+    if "align_mode" in strategy or "smart_visibility" in strategy:
+        return ""
+    return (
+        " Made before view 2 checked visibility and view 3 registered: its views 2 and 3 are the paper's, today's "
+        "steps `smart-map` and `alignment-nearest`."
     )
 
 
