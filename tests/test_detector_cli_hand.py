@@ -6,6 +6,7 @@ import json
 
 import pytest
 from _classifier_data import synthetic_dataset
+from _maps_helpers import save_box_map
 
 from vpenv.commands import detector as detector_command
 from vpenv.training.dataset import load_dataset, save_dataset, set_dataset_info
@@ -124,7 +125,10 @@ def test_clutter_classifier_option_is_checked_and_recorded(panda_weights, tmp_pa
     one_line_error(capsys, "--classifier:", "not found")
     path, _ = panda_weights
     out = tmp_path / "run"
-    assert vpenv([*base, "--objects", "2", "--classifier", str(path), "--out", str(out)]) == 0
+    box_map = save_box_map(tmp_path / "panda_map.npz", hand="panda")  # Panda-hand weights need their map
+    assert (
+        vpenv([*base, "--objects", "2", "--classifier", str(path), "--box-map", str(box_map), "--out", str(out)]) == 0
+    )
     results = json.loads((out / "results.json").read_text())
     assert results["config"]["classifier"] == str(path)
     assert f"--classifier {path}" in results["run"]["command"]

@@ -2,8 +2,8 @@
 
 :class:`ClutterConfig` holds everything a round depends on (the robot too: ``"panda"`` or
 ``"floating"``); :class:`ClutterSession` builds what is shared by the rounds of one process (the
-two view evaluators with the robot's hand, the box map, the pile's object pool) and
-:meth:`ClutterSession.run_round` plays one round:
+two view evaluators with the robot's hand, the box map of their detector: :func:`clutter_box_map`,
+the pile's object pool) and :meth:`ClutterSession.run_round` plays one round:
 
 * the pile: ``num_objects`` of the ``pool_size`` pool, poured with the round's seed
   (``SeedSequence([seed, round]).generate_state(1)[0]``), the same for every strategy;
@@ -27,9 +27,10 @@ type, the views and their timings. Only attempts that executed a grasp count in 
 
 from __future__ import annotations
 
+import os
 import time
 from dataclasses import asdict, dataclass, field
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 
@@ -41,6 +42,9 @@ from vpenv.perception.config import PerceptionConfig
 from vpenv.perception.evaluator import ViewEvaluator
 from vpenv.robot import ERROR_PRESETS, robot_hand
 from vpenv.sim.pile import LAYOUTS, PileParams, fitting_pool, pile_pool
+
+if TYPE_CHECKING:
+    from vpenv.maps.maps import ViewpointMaps
 
 
 @dataclass(frozen=True)
@@ -71,6 +75,10 @@ class ClutterConfig:
         classifier: the ``gpd`` detector's weights: a weights file or a shipped name
             (:func:`vpenv.grasp.resolve.resolve_classifier`); ``None`` (default): the shipped
             default. Weights that record their hand must be the robot's hand's.
+        box_map: the maps file (``.npz``, :meth:`vpenv.maps.ViewpointMaps.save`) the smart view
+            ranks with; ``None`` (default): the box map paired with the ``gpd`` detector's weights
+            (:func:`vpenv.maps.defaults.default_box_map_for`: the shipped one for the shipped
+            weights; weights of another hand need a map of their own). See :func:`clutter_box_map`.
     """
 
     num_objects: int = 10
@@ -90,8 +98,11 @@ class ClutterConfig:
     max_failures_in_row: int | None = None
     robot: str = "panda"
     classifier: str | None = None
+    box_map: str | None = None
 
     def __post_init__(self) -> None:
+        if isinstance(self.box_map, os.PathLike):
+            object.__setattr__(self, "box_map", os.fspath(self.box_map))
         if self.error not in ERROR_PRESETS:
             raise ValueError(f"unknown error preset {self.error!r}; choose from {sorted(ERROR_PRESETS)}")
         if self.layout not in LAYOUTS:
@@ -114,6 +125,8 @@ class ClutterConfig:
             raise ValueError(f"max_failures_in_row must be a positive integer or None, got {n!r}")
         if self.classifier is not None and (not isinstance(self.classifier, str) or not self.classifier):
             raise ValueError(f"classifier must be a weights file, a shipped name or None, got {self.classifier!r}")
+        if self.box_map is not None and (not isinstance(self.box_map, str) or not self.box_map):
+            raise ValueError(f"box_map must be a maps file (.npz) or None, got {self.box_map!r}")
 
     @property
     def attempts_cap(self) -> int:
@@ -143,24 +156,47 @@ def _evaluator(config: ClutterConfig, samples: int) -> ViewEvaluator:
     return ViewEvaluator(PerceptionConfig(noise=config.noise, roi_radius=config.strategy.roi_radius, detector=settings))
 
 
+def clutter_box_map(config: ClutterConfig) -> ViewpointMaps:
+    """The map the smart view of ``config``'s rounds ranks with: the file ``config.box_map``
+    (:func:`vpenv.maps.defaults.load_box_map`: refused when built for another hand than the
+    ``gpd`` detector's weights; any map for another detector), else the box map paired with
+    those weights (:func:`vpenv.maps.defaults.default_box_map_for`; other detectors: the shipped
+    box map).
+
+    Raises:
+        ValueError: one line: a missing or unreadable file, a map of another hand, weights of
+            another hand without a map of their own (it names ``--box-map``).
+    """
+    from vpenv.maps.defaults import default_box_map_for, load_box_map
+
+    gpd = config.detector == "gpd"
+    if config.box_map is not None:
+        return load_box_map(config.box_map, config.classifier, check_hand=gpd)
+    return default_box_map_for(config.classifier if gpd else None)
+
+
 class ClutterSession:
     """What the rounds of one process share (module docstring): the evaluators, the box map,
     the pile's pool; :meth:`run_round` plays a round with a player (the env's:
     :func:`vpenv.experiments.clutter_rounds.run_round`).
 
+    Args:
+        config: the experiment's settings.
+        box_map: a ready map for the smart view instead of the config's (:func:`clutter_box_map`);
+            not together with ``config.box_map``.
+
     Attributes:
         player: the default player of :meth:`run_round` (``None``: none set).
     """
 
-    def __init__(self, config: ClutterConfig, box_map=None) -> None:
-        from vpenv.maps.defaults import load_default_maps
-
+    def __init__(self, config: ClutterConfig, box_map: ViewpointMaps | None = None) -> None:
+        if box_map is not None and config.box_map is not None:
+            raise ValueError(f"give the box map either as box_map= or as the config's box_map={config.box_map!r}")
         self.config = config
+        chosen = clutter_box_map(config) if box_map is None else box_map  # before the detectors: fails fast
         full = _evaluator(config, config.strategy.first_samples)
         near = _evaluator(config, config.strategy.target_samples)
-        self.runner = StrategyRunner(
-            full, near, load_default_maps()["box"] if box_map is None else box_map, config.strategy
-        )
+        self.runner = StrategyRunner(full, near, chosen, config.strategy)
         self.pool = make_pool(config)
         self.pile_params = PileParams(num_objects=config.num_objects, layout=config.layout)
         self.player: RoundPlayer | None = None

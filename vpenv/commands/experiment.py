@@ -41,7 +41,9 @@ CLUTTER_DESCRIPTION = (
     "--error presets = an error sweep: one sub-folder per preset, plus sweep.png / sweep.md. --protocol "
     "vgn-pile / vgn-packed: the VGN/GIGA clutter-removal protocol (5 objects, fixed side "
     "view; strategies fixed and smart; stop after 2 failed grasps in a row or no detection), GSR and DR beside "
-    "GIGA's table; with --robot floating (the Panda hand alone, every view reachable) as the peers ran it."
+    "GIGA's table; with --robot floating (the Panda hand alone, every view reachable) as the peers ran it. "
+    "The smart view ranks with the box map of the detector's weights: weights of another hand than GPD's "
+    "(--classifier) need their own (--box-map, made by `vpenv maps build --hand panda --classifier WEIGHTS`)."
 )
 
 
@@ -157,6 +159,15 @@ def add_clutter_arguments(sub) -> None:
         "train`) or a shipped name (noise-augmented); default: the shipped default weights",
     )
     cl.add_argument(
+        "--box-map",
+        default=None,
+        metavar="PATH",
+        help="the maps file (.npz) the smart view ranks with; it must be built with the weights' hand (`vpenv "
+        "maps build --object-set boxes --hand panda --classifier WEIGHTS --neighbourhood-only --normalisation "
+        "neighbourhood`); default: the box map of --classifier (the shipped map for the shipped weights, a shipped "
+        "map recorded for those weights, else an error asking for --box-map)",
+    )
+    cl.add_argument(
         "--robot",
         default="panda",
         choices=["panda", "floating"],
@@ -177,6 +188,18 @@ def check_clutter_classifier(config) -> None:
         classifier_image_params(resolve_classifier(config.classifier), PANDA_HAND)
     except ValueError as exc:
         raise ValueError(f"--classifier: {exc}") from exc
+
+
+def check_clutter_box_map(config) -> None:
+    """Resolve the smart view's box map of ``config`` (:func:`vpenv.clutter.rounds.clutter_box_map`)
+    in the process that starts the workers, as :func:`check_clutter_classifier`; a one-line
+    ``ValueError`` (``--box-map: ...`` for a given file) otherwise."""
+    from vpenv.clutter.rounds import clutter_box_map
+
+    try:
+        clutter_box_map(config)
+    except ValueError as exc:
+        raise ValueError(f"--box-map: {exc}" if config.box_map is not None else str(exc)) from exc
 
 
 def run_clutter_command(args: argparse.Namespace) -> int:
@@ -243,6 +266,9 @@ def run_clutter_command(args: argparse.Namespace) -> int:
         if args.classifier is not None:
             configs = {p: dataclasses.replace(c, classifier=args.classifier) for p, c in configs.items()}
             check_clutter_classifier(next(iter(configs.values())))
+        if args.box_map is not None:
+            configs = {p: dataclasses.replace(c, box_map=args.box_map) for p, c in configs.items()}
+        check_clutter_box_map(next(iter(configs.values())))
         pool = pool_summary(next(iter(configs.values())))  # the same for every preset
     except ValueError as exc:
         return fail(str(exc))
@@ -256,6 +282,7 @@ def run_clutter_command(args: argparse.Namespace) -> int:
         + (f" --noise {args.noise}" if args.noise != "none" else "")
         + (f" --detector {shlex.quote(args.detector)}" if args.detector != "gpd" else "")
         + (f" --classifier {shlex.quote(args.classifier)}" if args.classifier is not None else "")
+        + (f" --box-map {shlex.quote(args.box_map)}" if args.box_map is not None else "")
         + (f" --robot {args.robot}" if args.robot != "panda" else "")
         + (f" --engine {args.engine}" if args.engine != "local" else "")
         + (f" --address {shlex.quote(args.address)}" if args.address else "")

@@ -54,6 +54,7 @@ kept out of ``info`` (:attr:`last_timings`).
 from __future__ import annotations
 
 import math
+import os
 import time
 from collections.abc import Mapping
 from typing import Any
@@ -81,6 +82,7 @@ from vpenv.envs.clutter_views import (
     score_feature,
     split_options,
 )
+from vpenv.maps.maps import ViewpointMaps
 from vpenv.timing import ms_since
 
 __all__ = ["ViewpointGraspClutterEnv"]
@@ -91,7 +93,9 @@ class ViewpointGraspClutterEnv(gym.Env):
 
     Args:
         clutter: a ready :class:`ClutterConfig` (else built from the keyword options).
-        box_map: the map the smart step ranks views with (default: the shipped box map).
+        box_map: the map the smart step ranks views with: a ready :class:`~vpenv.maps.ViewpointMaps`,
+            or a maps file (the :class:`ClutterConfig` option ``box_map``); default: the box map of
+            the detector's weights (:func:`vpenv.clutter.rounds.clutter_box_map`).
         session: a ready :class:`ClutterSession` of ``clutter`` (its evaluators and pool are shared).
         registry: the step registry (default :data:`~vpenv.clutter.steps.DEFAULT_STEPS`).
         **kwargs: :class:`ClutterEnvOptions`, :class:`ClutterConfig` and :class:`StrategyParams` fields.
@@ -102,12 +106,14 @@ class ViewpointGraspClutterEnv(gym.Env):
     def __init__(
         self,
         clutter: ClutterConfig | None = None,
-        box_map=None,
+        box_map: ViewpointMaps | str | os.PathLike | None = None,
         session: ClutterSession | None = None,
         registry: Mapping[str, Any] | None = None,
         **kwargs: Any,
     ) -> None:
         super().__init__()
+        if isinstance(box_map, (str, os.PathLike)):  # a maps file: the clutter config's option
+            kwargs["box_map"], box_map = os.fspath(box_map), None
         self.world = None
         self.clutter, self.options, self.kwargs = split_options(clutter, kwargs)
         if session is not None and session.config != self.clutter:

@@ -126,11 +126,13 @@ def _dumps(value: Any) -> str:
 
 
 def _config_data(config: ClutterConfig) -> dict[str, Any]:
-    """``config`` as it reads back from JSON (tuples as lists); the default classifier (``None``)
-    is left out, so records files written before the option existed resume."""
+    """``config`` as it reads back from JSON (tuples as lists); the defaults of the options added
+    later (``classifier``, ``box_map``: ``None``) are left out, so records files written before
+    those options existed resume."""
     data = json.loads(_dumps(config.to_dict()))
-    if data.get("classifier", "") is None:
-        del data["classifier"]
+    for name in ("classifier", "box_map"):
+        if data.get(name, "") is None:
+            del data[name]
     return data
 
 

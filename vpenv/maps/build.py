@@ -31,6 +31,7 @@ from vpenv import numerics
 from vpenv.execution import Engine, as_engine
 from vpenv.geometry import NEIGHBOURHOOD_ANGLE_DEG, NEIGHBOURHOOD_DISTANCE, neighbourhood_mask, viewpoint_angles
 from vpenv.maps.data import MapRecords
+from vpenv.maps.defaults import classifier_sha256
 
 #: BigBIRD-like view grid: elevations (deg) and number of turntable azimuths.
 DEFAULT_ELEVATIONS_DEG: tuple[float, ...] = (10.0, 27.5, 45.0, 62.5, 80.0)
@@ -429,11 +430,14 @@ def build_records(
     thresholds = sorted({float(r.meta.get("threshold", 0.0)) for r in loaded})
     if len(thresholds) > 1:
         raise ValueError(f"{parts} holds parts scored with different detector thresholds {thresholds}")
+    weights = classifier_sha256(config.classifier, config.channels) if config.detector == "gpd" else None
     meta = {
         "category": categories[0] if len(categories) == 1 else ",".join(categories),
         "sampler": config.sampler,
         "config": config.to_dict(),
         "threshold": thresholds[0] if thresholds else 0.0,
+        # the weights that scored the detections: what pairs the map with them (vpenv.maps.defaults)
+        "classifier_sha256": weights,
     }
     records = MapRecords.concatenate(loaded, meta=meta)
     worker_seconds = float(sum(r.meta.get("seconds", 0.0) for r in loaded))
