@@ -43,6 +43,14 @@ def test_test_extra_installs_the_linters():
     test_extra = " ".join(_pyproject()["project"]["optional-dependencies"]["test"])
     assert re.search(r"\bruff\b", test_extra)
     assert re.search(r"\bimport-linter\b", test_extra)
+    assert re.search(r"\bmypy\b", test_extra)
+
+
+def test_mypy_is_configured():
+    config = _pyproject()["tool"]["mypy"]
+    assert config["python_version"] == "3.11" and config["files"] == ["vpenv"]
+    # every ignore names its error code, and an ignore that is no longer needed is an error
+    assert "ignore-without-code" in config["enable_error_code"] and config["warn_unused_ignores"]
 
 
 def test_import_contracts_are_declared():
@@ -75,7 +83,7 @@ def test_ci_runs_the_readme_command_and_the_linters():
     lines = [line.strip() for line in CI_RUN.read_text(encoding="utf-8").splitlines()]
     assert "python -m pytest" in lines  # the README's test command, exactly
     script = "\n".join(lines)
-    for check in ("ruff check .", "ruff format --check .", "lint-imports"):
+    for check in ("ruff check .", "ruff format --check .", "lint-imports", "mypy vpenv"):
         assert check in script
     readme = (ROOT / "README.md").read_text(encoding="utf-8")
     assert 'pip install -e ".[test]" && python -m pytest' in readme
@@ -94,7 +102,9 @@ def _stub(directory: Path, name: str, body: str) -> None:
     path.chmod(path.stat().st_mode | stat.S_IXUSR | stat.S_IXGRP | stat.S_IXOTH)
 
 
-def _run_checks(tmp_path: Path, pytest_rc: int = 0, ruff_rc: int = 0, format_rc: int = 0, lint_rc: int = 0):
+def _run_checks(
+    tmp_path: Path, pytest_rc: int = 0, ruff_rc: int = 0, format_rc: int = 0, lint_rc: int = 0, mypy_rc: int = 0
+):
     bin_dir = tmp_path / "bin"
     bin_dir.mkdir()
     log = tmp_path / "calls.log"
@@ -105,6 +115,7 @@ def _run_checks(tmp_path: Path, pytest_rc: int = 0, ruff_rc: int = 0, format_rc:
         f'echo "ruff $*" >> {log}; if [ "$1" = format ]; then exit {format_rc}; fi; exit {ruff_rc}',
     )
     _stub(bin_dir, "lint-imports", f'echo "lint-imports $*" >> {log}; exit {lint_rc}')
+    _stub(bin_dir, "mypy", f'echo "mypy $*" >> {log}; exit {mypy_rc}')
     env = dict(os.environ, PATH=f"{bin_dir}{os.pathsep}{os.environ.get('PATH', '')}")
     proc = subprocess.run(
         ["bash", "-c", _checks_part()], cwd=tmp_path, env=env, capture_output=True, text=True, timeout=60
@@ -116,7 +127,7 @@ def _run_checks(tmp_path: Path, pytest_rc: int = 0, ruff_rc: int = 0, format_rc:
 def test_ci_checks_pass_when_all_pass(tmp_path):
     proc, calls = _run_checks(tmp_path)
     assert proc.returncode == 0, proc.stderr
-    assert calls == ["python -m pytest", "ruff check .", "ruff format --check .", "lint-imports "]
+    assert calls == ["python -m pytest", "ruff check .", "ruff format --check .", "lint-imports ", "mypy vpenv"]
 
 
 @pytest.mark.parametrize(
@@ -128,12 +139,13 @@ def test_ci_checks_pass_when_all_pass(tmp_path):
         {"ruff_rc": 1},
         {"format_rc": 1},
         {"lint_rc": 1},
+        {"mypy_rc": 1},
     ],
 )
 def test_ci_checks_fail_when_any_fails(tmp_path, failing):
     proc, calls = _run_checks(tmp_path, **failing)
     assert proc.returncode != 0
-    assert len(calls) == 4, "every check runs, so one CI run reports all failures"
+    assert len(calls) == 5, "every check runs, so one CI run reports all failures"
     if failing.get("pytest_rc") == 5:
         assert "no tests" in proc.stderr
 

@@ -87,7 +87,7 @@ def look_at(position: ArrayLike, target: ArrayLike, up: ArrayLike = (0.0, 0.0, 1
     up_candidates = [np.asarray(up, dtype=np.float64), np.array([1.0, 0, 0]), np.array([0, 1.0, 0])]
     for up_vec in up_candidates:
         right = np.cross(forward, up_vec)
-        if numerics.norm(right) > 1e-3 * max(numerics.norm(up_vec), 1e-12):
+        if numerics.norm(right) > 1e-3 * max(float(numerics.norm(up_vec)), 1e-12):
             break
     right = right / numerics.norm(right)
     down = np.cross(forward, right)

@@ -21,7 +21,7 @@ INT8_DOT_FLAGS = ("avx512_vnni", "avx_vnni", "amx_int8")
 
 def _cpu_info() -> tuple[str, frozenset[str]]:
     """The CPU's model name and flags from ``/proc/cpuinfo`` (Linux), else ``platform``'s name."""
-    name, flags = "", frozenset()
+    name, flags = "", frozenset[str]()
     try:
         with open("/proc/cpuinfo", encoding="utf-8", errors="replace") as f:
             for line in f:
@@ -43,7 +43,7 @@ def _numpy_simd() -> list[str]:
     try:
         from numpy._core._multiarray_umath import __cpu_features__
     except ImportError:  # numpy < 2
-        from numpy.core._multiarray_umath import __cpu_features__
+        from numpy.core._multiarray_umath import __cpu_features__  # type: ignore[no-redef]
     return sorted(name for name, on in __cpu_features__.items() if on)
 
 

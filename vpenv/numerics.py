@@ -78,7 +78,7 @@ def _libm1(fn):
     def apply(x: ArrayLike) -> NDArray[np.float64]:
         a = np.asarray(x, dtype=np.float64)
         if a.ndim == 0:
-            return np.float64(fn(float(a)))
+            return np.float64(fn(float(a)))  # type: ignore[return-value]  # a 0-d input: a scalar, as numpy gives
         with np.errstate(all="ignore"):  # the C library's overflow flag (exp of a large value is inf)
             return ufunc(a).astype(np.float64) if a.size else a.copy()
 
@@ -120,7 +120,7 @@ def arctan2(y: ArrayLike, x: ArrayLike) -> NDArray[np.float64]:
     """``math.atan2`` element by element (float64, broadcast; the same on every CPU)."""
     a, b = np.broadcast_arrays(np.asarray(y, dtype=np.float64), np.asarray(x, dtype=np.float64))
     if a.ndim == 0:
-        return np.float64(math.atan2(float(a), float(b)))
+        return np.float64(math.atan2(float(a), float(b)))  # type: ignore[return-value]  # as numpy gives
     return _atan2(a, b).astype(np.float64) if a.size else np.zeros(a.shape)
 
 

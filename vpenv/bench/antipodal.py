@@ -31,6 +31,7 @@ import argparse
 import dataclasses
 import statistics
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -89,8 +90,9 @@ def measure(args: argparse.Namespace) -> dict:
     models = load_object_set(args.object_set, split=args.split)
     if not models:
         raise ValueError(f"object set {args.object_set!r} has no {args.split} objects")
-    antipodal = build_detector(DetectorSettings(name="antipodal", num_samples=args.samples))
-    cnn = build_detector(DetectorSettings(num_samples=args.samples))
+    # an AntipodalDetector and a GraspDetector: their own attributes are read below
+    antipodal: Any = build_detector(DetectorSettings(name="antipodal", num_samples=args.samples))
+    cnn: Any = build_detector(DetectorSettings(num_samples=args.samples))
     strict = AntipodalDetector(antipodal.sampler, antipodal.table_height, params=antipodal.params, assume_hidden=False)
     camera = DepthCamera(CameraIntrinsics(width=width, height=height), noise=args.noise)
     hand = antipodal.hand

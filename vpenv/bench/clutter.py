@@ -238,7 +238,7 @@ def _measure(config, attempts: int, unit_repeats: int) -> dict[str, Any]:
             raise _Enough
         state["t0"] = time.perf_counter()
 
-    session.world = world  # run_round builds its worlds through this
+    session.world = world  # type: ignore[method-assign]  # run_round builds its worlds through this
     rounds: list[dict] = []
     round_index = 0
     while sum(r["executed"] for r in records) < attempts:

@@ -47,6 +47,7 @@ import argparse
 import statistics
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -207,7 +208,8 @@ def measure_conv_throughput(channels: int, batch: int = 64) -> dict[str, float]:
     pixels = (torch.randint(0, 256, (batch, channels, 60, 60), generator=gen, dtype=torch.uint8)).contiguous(
         memory_format=torch.channels_last
     )
-    folded = fold_normalisation(LeNet(channels), 0.0, 1.0).to(memory_format=torch.channels_last)
+    # torch's stubs of Module.to lack its memory_format keyword
+    folded = fold_normalisation(LeNet(channels), 0.0, 1.0).to(memory_format=torch.channels_last)  # type: ignore[call-overload]
     ranges = {"conv1": [-2000.0, 2000.0], "conv2": [-2000.0, 2000.0], "fc1": [0.0, 100.0]}
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
@@ -307,6 +309,7 @@ def _box_scene_figures(args: argparse.Namespace) -> dict:
         probe = detector.detect(
             cloud, np.random.default_rng(args.seed), centre=centre, radius=args.roi_radius, ground_truth=truth
         )
+        assert probe.candidates.labels is not None  # labelled: a ground truth was given
         true_index = np.nonzero(probe.candidates.labels)[0]
         if len(true_index) == 0:
             raise RuntimeError("no true grasp found on the bench view: cannot choose a target")
@@ -353,7 +356,7 @@ def _box_scene_figures(args: argparse.Namespace) -> dict:
                 "points_after_voxel": det.num_points,
                 "candidates_found": _median([d.num_found for d, _ in runs]),
                 "candidates_scored": _median([d.num_kept for d, _ in runs]),
-                "valid_candidates": _median([int(d.candidates.labels.sum()) for d, _ in runs]),
+                "valid_candidates": _median([int(d.candidates.labels.sum()) for d, _ in runs]),  # type: ignore[union-attr]
                 "positives": _median([d.num_positives for d, _ in runs]),
                 "true_positives": _median([d.num_true_positives for d, _ in runs]),
                 "candidates_per_s": _median([d.num_found / max(w, 1e-9) * 1e3 for d, w in runs]),
@@ -493,7 +496,7 @@ def _cloud_figures(args: argparse.Namespace) -> dict:
         for p in precisions:
             timing = {stage: _median([d.timings[stage] for d in runs[p]]) for stage in runs[p][0].timings}
             hand_search = timing["preprocess"] + timing["sampling"]
-            row = {
+            row: dict[str, Any] = {
                 "timings_ms": timing,
                 "hand_search_s": hand_search / 1e3,
                 "full_detection_s": timing["total"] / 1e3,

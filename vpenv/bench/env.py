@@ -210,7 +210,8 @@ class _VectorRun:
                 os.environ["OMP_NUM_THREADS"] = previous
         self.same_step, self.rng, self.workers = same_step, rng, args.workers
         self.pids = [p.pid for p in getattr(self.vec, "processes", [])]
-        self.episodes, self.wall, self.cpu = 0, 0.0, 0.0
+        self.episodes, self.wall = 0, 0.0
+        self.cpu: float | None = 0.0
         if not args.no_preload:
             self.vec.call("preload")
         self.obs, _ = self.vec.reset(seed=args.seed)
@@ -306,7 +307,7 @@ def run(args: argparse.Namespace) -> int:
     classification_s = 1e-3 * np.asarray(stages.get("classification", [0.0] * args.steps))
     labels_s = 1e-3 * np.asarray(stages.get("ground_truth", [0.0] * args.steps))  # the reward's mesh labels
     float32 = channels is not None and args.precision == "float32"  # the floor is float32's
-    limits = classification_limits(float(np.mean(images)), channels) if float32 else None
+    limits = classification_limits(float(np.mean(images)), channels) if float32 and channels is not None else None
     render = mean_stage["render"]
     figures = {
         "config": {**kwargs, "steps": args.steps, "workers": w, "torch_threads": 1},

@@ -235,7 +235,7 @@ def episode_stream(episodes: int = 3, clutter: bool = True) -> dict[str, str]:
                 policy = make_policy(name, env)
                 policy.reset(seed=episode)
                 action = policy.act(obs)
-                reward, step_info = env.unwrapped.evaluate_view(action)
+                reward, step_info = env.unwrapped.evaluate_view(action)  # type: ignore[attr-defined]
                 out[f"step{episode}:{name}"] = digest((int(np.asarray(action)), reward, _plain(step_info)))
     finally:
         env.close()
@@ -252,11 +252,11 @@ def episode_stream(episodes: int = 3, clutter: bool = True) -> dict[str, str]:
         try:
             obs, info = env.reset(seed=0)
             out["clutter_reset"] = digest((obs, _plain(info)))
-            clutter = env.unwrapped
-            view = clutter.step_index("smart")  # view 2, then execute: one whole attempt
+            clutter_env: Any = env.unwrapped  # the clutter env's own API
+            view = clutter_env.step_index("smart")  # view 2, then execute: one whole attempt
             if not obs["action_mask"][view]:
                 view = int(np.flatnonzero(obs["action_mask"])[0])
-            for event, action in (("clutter_view", view), ("clutter_execute", clutter.execute_action)):
+            for event, action in (("clutter_view", view), ("clutter_execute", clutter_env.execute_action)):
                 obs, reward, terminated, truncated, info = env.step(action)
                 out[event] = digest((obs, reward, terminated, truncated, _plain(info)))
                 if terminated or truncated:
@@ -282,9 +282,9 @@ def _child(args: argparse.Namespace) -> int:
             result["stream"] = episode_stream(args.episodes, not args.no_clutter)
         result["lines"] = tracer.events
     elif args.trace:
-        with CallTracer(root) as tracer:
+        with CallTracer(root) as call_tracer:
             result["stream"] = episode_stream(args.episodes, not args.no_clutter)
-        result["trace"] = tracer.events
+        result["trace"] = call_tracer.events
     else:
         result["stream"] = episode_stream(args.episodes, not args.no_clutter)
     from numpy._core._multiarray_umath import __cpu_features__

@@ -69,6 +69,7 @@ class _Timer:
     """Times the outermost calls of wrapped functions and of their numpy equivalents."""
 
     def __init__(self) -> None:
+        # seconds: typeshed's Counter counts ints only
         self.inside: Counter[str] = Counter()
         self.numpy: Counter[str] = Counter()
         self.calls: Counter[str] = Counter()
@@ -83,14 +84,14 @@ class _Timer:
             try:
                 t0 = time.perf_counter()
                 out = fn(*args, **kwargs)
-                self.inside[name] += time.perf_counter() - t0
+                self.inside[name] += time.perf_counter() - t0  # type: ignore[assignment]
                 self.calls[name] += 1
                 equivalent = NUMPY_EQUIVALENTS.get(name)
                 if equivalent is not None:
                     t0 = time.perf_counter()
                     with contextlib.suppress(Exception), np.errstate(all="ignore"):
                         equivalent(*args, **kwargs)
-                    self.numpy[name] += time.perf_counter() - t0
+                    self.numpy[name] += time.perf_counter() - t0  # type: ignore[assignment]
                 return out
             finally:
                 self._depth -= 1

@@ -16,6 +16,7 @@ import json
 import os
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -116,7 +117,7 @@ def measure(resolutions, repeats: int = 20, warmup: int = 3, egl: bool = False) 
                     if "egl" in scenes:
                         times["egl"].append(t5 - t4)
                     points.append(len(cloud))
-            row = {
+            row: dict[str, Any] = {
                 "resolution": f"{width}x{height}",
                 "render_ms": _median_ms(times["render"]),
                 "render_gaussian_noise_ms": _median_ms(times["render_noise"]),

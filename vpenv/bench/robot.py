@@ -31,6 +31,7 @@ from collections import Counter
 from pathlib import Path
 
 import numpy as np
+from numpy.typing import NDArray
 
 from vpenv.bench._output import write_figures
 from vpenv.machine import machine_facts, machine_summary
@@ -80,7 +81,7 @@ def measure(
         target = placed.mesh_world.bounds.mean(axis=0)
 
         # -- IK
-        targets = []
+        targets: list[NDArray] = []
         while len(targets) < ik_poses:
             q = np.clip(arm.ready + rng.normal(0.0, 0.4, size=7), arm.lower, arm.upper)
             if reach.collision(q) is None and arm.tcp_pose(q)[2, 3] > 0.05:

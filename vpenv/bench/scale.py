@@ -29,6 +29,7 @@ import math
 import os
 import tempfile
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 from vpenv.machine import machine_facts, machine_summary
@@ -83,10 +84,13 @@ def _same(a, b) -> bool:
 
 def measure(config, workers: int = 2, ray: bool = True, address: str | None = None) -> dict:
     """Build ``config`` on local x1, local x``workers`` and (``ray``) Ray x``workers``; the figures."""
-    from vpenv.execution import LocalEngine, RayEngine
+    from vpenv.execution import Engine, LocalEngine, RayEngine
     from vpenv.maps.build import build_records
 
-    runs = [("local x1", lambda: LocalEngine(1)), (f"local x{workers}", lambda: LocalEngine(workers))]
+    runs: list[tuple[str, Callable[[], Engine]]] = [
+        ("local x1", lambda: LocalEngine(1)),
+        (f"local x{workers}", lambda: LocalEngine(workers)),
+    ]
     note = ""
     if ray:
         try:

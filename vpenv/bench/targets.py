@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import time
+from typing import Any
 
 import numpy as np
 
@@ -40,9 +41,10 @@ def _episodes(mode: str, args: argparse.Namespace) -> dict:
     import vpenv  # noqa: F401  (registers the env)
 
     env = gym.make("ViewpointGrasp-v0", object_set=args.object_set, split=args.split, target_search=mode)
-    base = env.unwrapped
+    base: Any = env.unwrapped  # the env's own API (target, object, pools)
     rows: dict[str, list] = {k: [] for k in ("object", "height", "approach_deg", "offset", "attempts", "reward")}
-    reset_s, warm_s = [], []
+    reset_s: list[float] = []
+    warm_s: list[float] = []
     try:
         for rep in range(2 if mode == "pool" else 1):  # the pool's second pass: every pool built
             for i in range(args.episodes):

@@ -4,6 +4,7 @@ second with random feasible actions."""
 from __future__ import annotations
 
 import time
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
@@ -17,7 +18,8 @@ def steps_per_second(env: gym.Env, steps: int = 1000, seed: int = 0) -> float:
     for i in range(steps):
         if i:
             env.reset()
-        mask = env.unwrapped.action_masks()
+        unwrapped: Any = env.unwrapped  # the env's own API (action masks)
+        mask = unwrapped.action_masks()
         env.step(int(rng.choice(np.flatnonzero(mask))) if mask.any() else 0)
     return steps / max(time.perf_counter() - start, 1e-9)
 

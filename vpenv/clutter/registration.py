@@ -107,7 +107,7 @@ def _points(value: ArrayLike, name: str) -> FloatArray:
     return a
 
 
-def subsample(points: FloatArray, max_points: int) -> FloatArray:
+def subsample(points: NDArray, max_points: int) -> NDArray:
     """At most ``max_points`` of ``points``, every k-th in index order (deterministic)."""
     n = len(points)
     if n <= max_points:

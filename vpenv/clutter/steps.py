@@ -131,6 +131,7 @@ class AttemptState:
     @property
     def centre(self) -> FloatArray:
         """The grasp centre of the grasp chosen so far."""
+        assert self.grasp is not None  # asked once a grasp is chosen
         return geometry.grasp_centre(self.grasp, self.runner.hand.hand_depth)
 
     def plan(self) -> AttemptPlan:
@@ -435,17 +436,23 @@ class Step:
         index = self.first_plannable(state, positives, rank(positives), points)
         if index is None:
             return None
+        assert positives.scores is not None  # positives are scored
         return positives.poses[index].copy(), float(positives.scores[index])
 
     def best_scoring(self, state: AttemptState, cloud: PointCloud, record: ViewRecord, roi: float, context: float):
         """The highest-scoring plannable positive whose grasp centre lies within ``roi`` of the
         target's, the hand search on the cloud within ``context``."""
+        assert state.grasp is not None  # a step after the first looks at a chosen target
         centre = state.centre
         ball = TargetNeighbourhood(state.grasp, state.runner.hand.hand_depth, roi, math.pi)  # any orientation
         detection, ms = state.runner.near.detect(cloud, state.rng, centre, context, neighbourhood=ball)
         record.ms.update(ms)
         return self.plannable_positive(
-            state, detection, record, lambda g: np.argsort(-g.scores, kind="stable"), cloud.points
+            state,
+            detection,
+            record,
+            lambda g: np.argsort(-g.scores, kind="stable"),  # type: ignore[operator]  # positives are scored
+            cloud.points,
         )
 
 
@@ -509,6 +516,7 @@ class SmartStep(Step):
 
     def where(self, state: AttemptState) -> Look | None:
         p = self.params
+        assert state.grasp is not None  # a step after the first looks at a chosen target
         centre = state.centre
         positions = centre + p.standoff * self._dirs
         local = geometry.viewpoint_in_grasp_frame(
@@ -556,6 +564,7 @@ class AlignStep(Step):
         return self.params.context_radius
 
     def where(self, state: AttemptState) -> Look | None:
+        assert state.grasp is not None  # a step after the first looks at a chosen target
         centre = state.centre
         approach = state.grasp[:3, 0]
         for distance in self.params.distances:
@@ -575,6 +584,7 @@ class AlignStep(Step):
         plausible and the moved grasp plannable against ``cloud``: ``(pose, score)``; else
         ``None`` (the target stays). ``record.registration`` says what happened."""
         p = self.params
+        assert state.grasp is not None  # a step after the first looks at a chosen target
         centre = state.centre
         t0 = time.perf_counter()
         old = _within_mask(state.points, centre, p.context_radius)
@@ -616,6 +626,7 @@ class AlignStep(Step):
         """The paper's view 3: the plannable candidate closest to the target within its
         neighbourhood, ``(pose, None)`` (unscored), else ``None``."""
         p, runner = self.params, state.runner
+        assert state.grasp is not None  # a step after the first looks at a chosen target
         target, hand_depth = state.grasp, runner.hand.hand_depth
         centre = state.centre
         near_target = TargetNeighbourhood(target, hand_depth, p.align_distance, math.radians(p.align_angle_deg))

@@ -324,12 +324,14 @@ class ClutterWorld:
         ]
         failure, other = attribute_failure(outcome, success, intended_true, executed_true, bool(knocked))
         held = names.get(outcome.held, "") if outcome.held is not None else ""
-        lost_before = len(self.pile.round.lost)
+        pile_round = self.pile.round
+        assert pile_round is not None  # the world's pile is poured
+        lost_before = len(pile_round.lost)
         for placed in list(self.objects):  # leave every object where the trial's physics put it
             pose = outcome.object_poses.get(placed.body_id)
             if pose is not None:
                 self.scene.move_object(placed, pose)
-        if success:
+        if success and outcome.held is not None:  # success is that
             self.pile.remove(outcome.held, settle=False)
         if self.objects and outcome.object_poses:
             self.pile.resettle()
@@ -346,7 +348,7 @@ class ClutterWorld:
             position_error=position_error,
             angle_error=angle_error,
             knocked=knocked,
-            lost=list(self.pile.round.lost[lost_before:]),
+            lost=list(pile_round.lost[lost_before:]),
             seconds=float(outcome.seconds),
         )
 

@@ -10,11 +10,12 @@ camera there (its frustum in yellow) and, right, the wrist camera's depth image 
 from __future__ import annotations
 
 import argparse
+from typing import Any
 
 import numpy as np
 
 #: Observer camera of the picture: the arm's base, the pile and the arm raised over it all in view.
-OBSERVER = {"position": (0.85, -1.05, 0.95), "target": (-0.12, 0.0, 0.18), "fov_y_deg": 48.0}
+OBSERVER: dict[str, Any] = {"position": (0.85, -1.05, 0.95), "target": (-0.12, 0.0, 0.18), "fov_y_deg": 48.0}
 #: Object colours in the observer's picture (matplotlib's tab10).
 PALETTE = (
     (0.12, 0.47, 0.71),

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+from typing import Any
 
 from vpenv.commands._args import add_split_argument
 
@@ -41,7 +42,7 @@ def run(args: argparse.Namespace) -> int:
         return 0
     split = None if args.split == "all" else args.split
     models = load_object_set(args.spec, split=split, seed=args.seed)
-    rows = [
+    rows: list[dict[str, Any]] = [
         {"name": m.name, "split": m.split, "category": m.category, "extents_m": [round(float(e), 4) for e in m.extents]}
         for m in models
     ]

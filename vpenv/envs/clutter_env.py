@@ -57,7 +57,7 @@ import math
 import os
 import time
 from collections.abc import Mapping
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import gymnasium as gym
 import numpy as np
@@ -84,6 +84,10 @@ from vpenv.envs.clutter_views import (
 )
 from vpenv.maps.maps import ViewpointMaps
 from vpenv.timing import ms_since
+
+if TYPE_CHECKING:
+    from vpenv.clutter.strategy import AttemptPlan
+    from vpenv.clutter.world import Attempt, ClutterWorld
 
 __all__ = ["ViewpointGraspClutterEnv"]
 
@@ -114,7 +118,7 @@ class ViewpointGraspClutterEnv(gym.Env):
         super().__init__()
         if isinstance(box_map, (str, os.PathLike)):  # a maps file: the clutter config's option
             kwargs["box_map"], box_map = os.fspath(box_map), None
-        self.world = None
+        self.world: ClutterWorld | None = None
         self.clutter, self.options, self.kwargs = split_options(clutter, kwargs)
         if session is not None and session.config != self.clutter:
             raise ValueError("session= must be a session of the env's clutter config")
@@ -157,8 +161,8 @@ class ViewpointGraspClutterEnv(gym.Env):
         self._c = self.clutter
         self._round: int | None = None
         self.last_timings: dict[str, float] = {}
-        self.last_plan = None
-        self.last_attempt = None
+        self.last_plan: AttemptPlan | None = None
+        self.last_attempt: Attempt | None = None
         self._ep: dict[str, Any] | None = None
         self._closed = False
 
@@ -228,6 +232,7 @@ class ViewpointGraspClutterEnv(gym.Env):
         self._update_views()
         self.last_timings = {"reset": ms_since(t0)}
         no_target = state.grasp is None
+        assert self.world is not None  # begin_round built it
         info = {"round": r, "pours": pours, "no_target": no_target, "objects": len(self.world.objects)}
         info.update(self._step_info())
         return self._observation(), info
@@ -278,6 +283,7 @@ class ViewpointGraspClutterEnv(gym.Env):
 
     # ------------------------------------------------------------------ internals
     def _plan_first(self, rng: np.random.Generator) -> AttemptState:
+        assert self.world is not None  # a round has begun
         state = AttemptState(self.world, self.runner, rng)
         self.first_step.take(state, self.first_step.where(state))
         return state
@@ -299,28 +305,29 @@ class ViewpointGraspClutterEnv(gym.Env):
                 f"action {index} is out of range [0, {self.execute_action}]: 0..{self.execute_action - 1} take a "
                 f"candidate view, {self.execute_action} executes the grasp"
             )
-        if index < self.execute_action and not self._ep["mask"][index]:
+        if index < self.execute_action and not self._episode()["mask"][index]:
             legal = np.flatnonzero(self.action_masks()).tolist()
             raise ValueError(f"view {index} is masked (the arm cannot take it); legal actions now: {legal}")
         return index
 
     def _update_views(self) -> None:
-        ep = self._ep
+        ep = self._episode()
         state = ep["state"]
         if state.grasp is None:
             ep["looks"] = [None] * self.num_candidates
         else:
             ep["looks"] = [step.where(state) for step in self.candidates]
-        ep["mask"] = np.array([look is not None for look in ep["looks"]], dtype=bool)
+        ep["mask"] = np.array([look is not None for look in ep["looks"]], dtype=np.bool_)
 
     def _execute(self) -> tuple[float, dict[str, Any]]:
-        ep = self._ep
+        ep = self._episode()
         state = ep["state"]
         info: dict[str, Any] = {"view": None, "grasp_updated": False, **self._step_info()}
         self.last_plan = state.plan()
         if state.grasp is None:
             info.update(success=False, failure=None, attempt=None, no_grasp=True)
             return 0.0, info
+        assert self.world is not None  # within a round
         attempt = self.world.execute(state.grasp, state.grasp_view)
         self.last_attempt = attempt
         info.update(success=bool(attempt.success), failure=attempt.failure, attempt=attempt_info(attempt))
@@ -328,7 +335,7 @@ class ViewpointGraspClutterEnv(gym.Env):
         return (1.0 if attempt.success else 0.0), info
 
     def _step_info(self) -> dict[str, Any]:
-        ep = self._ep
+        ep = self._episode()
         return {
             "views_taken": int(ep["steps"]),
             "action_mask": np.append(ep["mask"], True),
@@ -343,7 +350,7 @@ class ViewpointGraspClutterEnv(gym.Env):
         """``(K, 3)`` unit directions from the target's grasp centre to the candidates' cameras in
         its grasp frame (zero for a candidate without a camera pose)."""
         out = np.zeros((self.num_candidates, 3))
-        looks = self._ep["looks"]
+        looks = self._episode()["looks"]
         centre = geometry.grasp_centre(grasp, self.hand.hand_depth)
         for i, step in enumerate(self.candidates):
             if isinstance(step, DirectionStep):
@@ -356,10 +363,11 @@ class ViewpointGraspClutterEnv(gym.Env):
         return out
 
     def _observation(self) -> dict[str, NDArray]:
-        ep = self._ep
+        ep = self._episode()
         state = ep["state"]
         grasp = state.grasp
         if grasp is None:
+            assert self.world is not None  # within a round
             centre, rotation = self.world.pile_centre(), np.eye(3)
             directions = np.zeros((self.num_candidates, 3))
         else:

@@ -8,6 +8,7 @@ line segments into the observer image with numpy (green: true grasp, red: false,
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import NDArray
@@ -15,6 +16,10 @@ from numpy.typing import NDArray
 from vpenv import geometry
 from vpenv.grasp.hand import HandGeometry
 from vpenv.sim.quiet import BulletClient, pybullet
+
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
+    from matplotlib.image import AxesImage
 
 GREEN = (40, 200, 60)
 RED = (230, 40, 40)
@@ -166,6 +171,7 @@ def draw_episode(
     if target_pose is None:
         return image
     centre = geometry.grasp_centre(target_pose, hand.hand_depth)
+    assert view_positions is not None  # given with a target
     draw_points(image, observer, view_positions, GREY, radius=1)
     if last is not None:
         pose = geometry.look_at(last.camera_position, centre)
@@ -188,8 +194,8 @@ class HumanWindow:
 
     def __init__(self, title: str) -> None:
         self.title = title
-        self._figure = None
-        self._axes_image = None
+        self._figure: Figure | None = None
+        self._axes_image: AxesImage | None = None
 
     def show(self, image: NDArray[np.uint8]) -> None:
         import warnings
@@ -201,6 +207,7 @@ class HumanWindow:
             self._axes_image = self._figure.gca().imshow(image)
             self._figure.gca().set_axis_off()
         else:
+            assert self._axes_image is not None  # made with the figure
             self._axes_image.set_data(image)
         with warnings.catch_warnings():
             warnings.filterwarnings("ignore", message=".*non-interactive.*")

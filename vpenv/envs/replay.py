@@ -64,7 +64,10 @@ class ReplayViewpointEnv(gym.Env):
         if render_mode is not None:
             raise ValueError(f"ReplayViewpointEnv does not render (render_mode={render_mode!r})")
         self.render_mode = None
-        self.data = (ReplayData.load(path) if data is None else data).with_observation(observation)
+        if data is None:
+            assert path is not None  # the default replay when neither is given
+            data = ReplayData.load(path)
+        self.data = data.with_observation(observation)
         self.path = None if path is None else str(path)
         if episodes is None:
             self._episodes = np.arange(self.data.num_episodes)

@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import contextlib
 from collections.abc import Iterator
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -42,7 +43,7 @@ from vpenv.robot import ROBOTS, Reach, Reachability, make_robot
 #: Turns about the optical axis tried per view (multiples of 90 degrees).
 ROLLS = 4
 #: The ``rgb_array`` observer with an arm: far enough back to show the object, the arm and its camera.
-ARM_OBSERVER = {"position": (0.8, -0.9, 0.85), "target": (-0.12, 0.0, 0.25), "fov_y_deg": 48.0}
+ARM_OBSERVER: dict[str, Any] = {"position": (0.8, -0.9, 0.85), "target": (-0.12, 0.0, 0.25), "fov_y_deg": 48.0}
 
 
 class WristArm:

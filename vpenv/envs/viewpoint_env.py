@@ -20,7 +20,7 @@ masked (:mod:`vpenv.envs.robot_views` gives the rules, also for an episode with 
 from __future__ import annotations
 
 import contextlib
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import gymnasium as gym
 import numpy as np
@@ -46,6 +46,9 @@ from vpenv.perception import GroundTruthCache, ViewEvaluator
 from vpenv.perception.cloud import scene_cloud
 from vpenv.perception.true_pool import TruePools
 
+if TYPE_CHECKING:
+    from vpenv.sim import Scene
+
 __all__ = ["UNTRAINED", "Timings", "ViewOutcome", "ViewpointGraspEnv"]
 
 
@@ -60,7 +63,7 @@ class ViewpointGraspEnv(RebuiltWhenUnpickled, gym.Env):
 
     def __init__(self, config: ViewpointGraspConfig | None = None, **kwargs: Any) -> None:
         super().__init__()
-        self._scene = None
+        self._scene: Scene | None = None
         if config is not None and kwargs:
             raise TypeError("give either config or keyword options, not both")
         self.config = config if config is not None else ViewpointGraspConfig.from_kwargs(**kwargs)
@@ -96,13 +99,13 @@ class ViewpointGraspEnv(RebuiltWhenUnpickled, gym.Env):
                 self.hand, SamplerParams(num_samples=int(cfg.target_samples), hand_axis=cfg.sampler)
             )
             pools = None if cfg.target_search == "per_reset" else TruePools(sampler, cfg.target_pool_samples)
-            self.targets = GroundTruthTarget(sampler, cfg.roi_radius, pools=pools)
+            self.targets: GroundTruthTarget | FirstViewTarget = GroundTruthTarget(sampler, cfg.roi_radius, pools=pools)
         else:
             encode = self._encode_depth if cfg.include_depth else None
             reachable = None if cfg.robot is None else self._first_view_reachable
             self.targets = FirstViewTarget(self.evaluator, self.views, cfg.roi_radius, encode, reachable=reachable)
         self.ground_truths = GroundTruthCache(self.hand, cfg.gt_cache_size)
-        view = {} if cfg.robot is None else ARM_OBSERVER  # farther back to show the arm too
+        view: dict[str, Any] = {} if cfg.robot is None else ARM_OBSERVER  # farther back to show the arm too
         self.observer = ObserverCamera(width=int(cfg.render_size[0]), height=int(cfg.render_size[1]), **view)
         shape_points = int(cfg.shape_points) if cfg.observation == "shape" else 0
         self.observation_space = make_observation_space(
@@ -205,7 +208,7 @@ class ViewpointGraspEnv(RebuiltWhenUnpickled, gym.Env):
         """``(K,)`` feasibility of the candidate views (for sb3-contrib's MaskablePPO)."""
         return self._episode().mask.copy()
 
-    def render(self) -> NDArray[np.uint8] | None:
+    def render(self) -> NDArray[np.uint8] | None:  # type: ignore[override]  # gymnasium's RenderFrame is unbound
         """``rgb_array``: ``(H, W, 3)`` uint8 picture; ``human``: show it with matplotlib."""
         if self.render_mode is None:
             gym.logger.warn("render() called without a render_mode; pass render_mode='rgb_array' or 'human'")
@@ -264,6 +267,7 @@ class ViewpointGraspEnv(RebuiltWhenUnpickled, gym.Env):
         (its own generator, ``(episode seed, 3)``).
         """
         cfg, ep = self.config, self._ep
+        assert ep is not None  # called within an episode
         shape = cfg.observation == "shape"
         if not (cfg.include_depth or shape):
             return
@@ -286,6 +290,7 @@ class ViewpointGraspEnv(RebuiltWhenUnpickled, gym.Env):
     def _first_view_image(self):
         """Depth image from a random feasible candidate view of the target (ground-truth mode)."""
         ep = self._ep
+        assert ep is not None  # called within an episode
         rng = np.random.default_rng([ep.seed, 2])
         index = int(rng.choice(np.flatnonzero(ep.mask if ep.mask.any() else self.views.feasible(ep.centre))))
         position = self.views.camera_positions(ep.centre)[index]
@@ -296,6 +301,7 @@ class ViewpointGraspEnv(RebuiltWhenUnpickled, gym.Env):
 
     def _first_view_reachable(self, position, look) -> bool:
         """The wrist camera can take the first view (``robot="panda"``)."""
+        assert self.robot is not None  # asked only with an arm
         return self.robot.views(np.asarray(position)[None], np.asarray(look), np.ones(1, bool))[0][0]
 
     def _encode_depth(self, depth: NDArray) -> NDArray[np.uint8]:
@@ -305,6 +311,7 @@ class ViewpointGraspEnv(RebuiltWhenUnpickled, gym.Env):
 
     def _outcome(self, action: Any) -> ViewOutcome:
         ep = self._ep
+        assert ep is not None  # called within an episode
         if self.config.action_type == "discrete":
             key, direction, lifted = parse_discrete(action, self.views, ep.mask if ep.reach is None else None)
         else:
@@ -326,6 +333,7 @@ class ViewpointGraspEnv(RebuiltWhenUnpickled, gym.Env):
 
     def _observation(self) -> dict[str, NDArray]:
         ep = self._ep
+        assert ep is not None  # called within an episode
         frame_views = self.views.in_grasp_frame(ep.target.pose)
         return build_observation(
             ep.target.pose, ep.centre, ep.placed.model.category, frame_views, ep.mask, ep.depth_obs, ep.shape_obs
@@ -333,6 +341,7 @@ class ViewpointGraspEnv(RebuiltWhenUnpickled, gym.Env):
 
     def _reset_info(self) -> dict[str, Any]:
         ep = self._ep
+        assert ep is not None  # called within an episode
         model = ep.placed.model
         info = {"action_mask": ep.mask.copy(), "object": model.name, "category": model.category}
         info["target_is_true"] = ep.target.label

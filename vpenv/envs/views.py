@@ -88,7 +88,7 @@ def lift_to_height(
     horizontal = direction[:2]
     norm = np.linalg.norm(horizontal)
     if norm < 1e-12:  # straight down: any azimuth is as good; take world +x
-        horizontal, norm = np.array([1.0, 0.0]), 1.0
+        horizontal, norm = np.array([1.0, 0.0]), np.float64(1.0)
     cos_min = np.sqrt(max(0.0, 1.0 - sin_min**2))
     lifted = np.array([*(horizontal / norm * cos_min), sin_min])
     return lifted, True

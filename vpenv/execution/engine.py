@@ -40,7 +40,7 @@ class Engine:
 
     def imap(
         self,
-        fn: Callable[[Any], Any],
+        fn: Callable[..., Any],
         items: Iterable[Any],
         *,
         init: Callable[..., Any] | None = None,
@@ -72,7 +72,7 @@ class Engine:
         """
         raise NotImplementedError
 
-    def map(self, fn: Callable[[Any], Any], items: Iterable[Any], **kwargs: Any) -> list[Any]:
+    def map(self, fn: Callable[..., Any], items: Iterable[Any], **kwargs: Any) -> list[Any]:
         """``list(self.imap(fn, items, **kwargs))``: the results in input order."""
         return list(self.imap(fn, items, **kwargs))
 

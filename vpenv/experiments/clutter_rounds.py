@@ -82,6 +82,7 @@ class EnvPlayer:
             obs, _, terminated, truncated, info = env.step(policy.act(obs))
             if terminated or truncated:
                 break
+        assert env.last_plan is not None  # the episode is over
         plan = _merged_plan(env.last_plan, steps, env.registry, env.runner.params)
         return plan, (None if info.get("no_grasp") or env.last_attempt is None else env.last_attempt)
 

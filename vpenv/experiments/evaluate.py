@@ -85,7 +85,7 @@ class EpisodeRunner:
             _, reward, _, _, info = self.env.step(action)
             out[name] = {
                 "seed": int(episode_seed),
-                "object": self.env.unwrapped.current_object_name,
+                "object": self.env.unwrapped.current_object_name,  # type: ignore[attr-defined]
                 "reward": float(reward),
                 "detections": int(info["detections"]),
                 "positives": int(info["positives"]),
@@ -307,7 +307,8 @@ def plot_score_histograms(results: Mapping, path: str | os.PathLike) -> None:
     top = max((float(s.max()) for s in all_scores if s.size), default=1.0)
     bins = np.linspace(0.0, max(top, 1e-6), 31)
     for name, scores in zip(results["episodes"], all_scores):
-        ax.hist(scores, bins=bins, histtype="step", linewidth=1.5, label=f"{name} ({scores.size})")
+        # matplotlib's stubs take no array of bin edges; matplotlib does
+        ax.hist(scores, bins=bins, histtype="step", linewidth=1.5, label=f"{name} ({scores.size})")  # type: ignore[arg-type]
     ax.set_xlabel("classifier score of positives")
     ax.set_ylabel("count (all episodes)")
     ax.set_title("Scores of detected positives near the target")

@@ -448,8 +448,9 @@ def run_offline(
         keys = {name: _run_key(kwargs, spec, episodes, seed) for name, spec in named.items()}
         # a detector object is known only by its class, which does not pin its results: never reused
         cacheable = isinstance(kwargs.get("detector", "gpd"), str)
-        runs = {name: _load_run(cache, s, name, keys[name]) if cacheable else None for name in named}
-        todo = {name: spec for name, spec in named.items() if runs[name] is None}
+        cached = {name: _load_run(cache, s, name, keys[name]) if cacheable else None for name in named}
+        todo = {name: spec for name, spec in named.items() if cached[name] is None}
+        runs = {name: run for name, run in cached.items() if run is not None}  # todo's are added below
         if todo:
             res = evaluate_policies(kwargs, todo, episodes, seed=seed, progress=progress, engine=engine)
             for name in todo:

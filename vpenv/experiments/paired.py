@@ -180,7 +180,7 @@ def paired_difference(
     if not 0.0 < float(confidence) < 1.0:
         raise ValueError(f"confidence must lie in (0, 1), got {confidence!r}")
     estimate = float(ka.sum() / na.sum() - kb.sum() / nb.sum())
-    counts = dict(
+    counts: dict[str, Any] = dict(
         rounds=int(ka.size),
         events_a=int(ka.sum()),
         attempts_a=int(na.sum()),

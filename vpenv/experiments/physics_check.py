@@ -86,7 +86,7 @@ def agreement_matrix(labels: ArrayLike, held: ArrayLike) -> dict:
     held = np.asarray(held, dtype=bool).reshape(-1)
     if len(labels) != len(held):
         raise ValueError(f"{len(labels)} labels for {len(held)} outcomes")
-    counts = {
+    counts: dict[str, int | float] = {
         "true_held": int(np.sum(labels & held)),
         "true_dropped": int(np.sum(labels & ~held)),
         "false_held": int(np.sum(~labels & held)),

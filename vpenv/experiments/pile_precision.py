@@ -220,7 +220,9 @@ def measure_pile(item: tuple[int, PilePrecisionConfig]) -> dict[str, Any]:
                 )
                 if not chosen:
                     continue
-                pose = world.errors.true_pose(world.arm, state.grasp_view.joints, state.grasp)
+                seen_from = state.grasp_view
+                assert state.grasp is not None and seen_from is not None and seen_from.joints is not None  # chosen
+                pose = world.errors.true_pose(world.arm, seen_from.joints, state.grasp)
                 details = truth.label_details(GraspSet(pose[None], np.zeros(1)))
                 between, colliding = int(details.between[0]), int(details.colliding[0])
                 record.update(

@@ -26,7 +26,7 @@ from numpy.typing import NDArray
 
 from vpenv.grasp.classifier import GraspClassifier
 from vpenv.grasp.grasps import GraspSet
-from vpenv.grasp.hand import lowest_hand_height
+from vpenv.grasp.hand import HandGeometry, lowest_hand_height
 from vpenv.grasp.images import ImageParams, grasp_images
 from vpenv.grasp.protocol import KeepFilter
 from vpenv.grasp.sampler import CandidateSampler, TargetNeighbourhood
@@ -90,7 +90,8 @@ class Detection:
     def ranked(self) -> GraspSet:
         """Positives sorted by score, best first (stable for ties)."""
         pos = np.nonzero(self.positives)[0]
-        order = pos[np.argsort(-self.candidates.scores[pos], kind="stable")] if len(pos) else pos
+        scores = self.candidates.scores  # None: no positives
+        order = pos[np.argsort(-scores[pos], kind="stable")] if len(pos) and scores is not None else pos
         return self.candidates.subset(order)
 
 
@@ -141,7 +142,7 @@ class GraspDetector:
         self.palm_thickness = float(palm_thickness)
 
     @property
-    def hand(self):
+    def hand(self) -> HandGeometry:
         """The hand geometry the candidates are made for (the sampler's)."""
         return self.sampler.hand
 

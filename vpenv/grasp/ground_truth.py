@@ -368,6 +368,7 @@ class MeshGroundTruth:
         sphere = None  # (m, U) bool: pairs inside the hand's sphere, where only the query gives them
         if box_in_sphere and m > 1:
             lo, hi = centres[idx].min(axis=0) - self._hand_radius, centres[idx].max(axis=0) + self._hand_radius
+            rows: slice | NDArray[np.intp]
             if np.all(lo <= self._bounds[0]) and np.all(hi >= self._bounds[1]):
                 rows = slice(None)
             else:

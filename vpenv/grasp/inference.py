@@ -25,6 +25,7 @@ import math
 import warnings
 from collections.abc import Iterable, Iterator, Mapping
 from contextlib import contextmanager
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
@@ -32,23 +33,27 @@ from torch import nn
 
 from vpenv.grasp.precisions import PRECISION_NAMES
 
+if TYPE_CHECKING:
+    from vpenv.grasp.classifier import LeNet
+
 #: The float precisions' dtypes, and the layers whose output range the int8 copy needs.
 FLOAT_DTYPES = {"float32": torch.float32, "bfloat16": torch.bfloat16}
 CALIBRATED_LAYERS = ("conv1", "conv2", "fc1")
 
 
-def fold_normalisation(net: nn.Module, mean: float, std: float) -> nn.Module:
+def fold_normalisation(net: LeNet, mean: float, std: float) -> LeNet:
     """A float32 copy of ``net`` whose ``conv1`` takes raw pixels ``0..255`` instead of
     ``(x / 255 - mean) / std`` (``w' = w / (255 std)``, ``b' = b - (mean / std) sum(w)``)."""
     folded = copy.deepcopy(net).float().eval()
     with torch.no_grad():
         weight = folded.conv1.weight
+        assert folded.conv1.bias is not None  # LeNet's convolutions have biases
         folded.conv1.bias -= (mean / std) * weight.sum(dim=(1, 2, 3))
         weight /= 255.0 * std
     return folded
 
 
-def _layer_outputs(net: nn.Module, x: torch.Tensor) -> dict[str, torch.Tensor]:
+def _layer_outputs(net: LeNet, x: torch.Tensor) -> dict[str, torch.Tensor]:
     """Outputs of the calibrated layers of a LeNet (conv outputs before pooling, fc1 after ReLU)."""
     conv1 = net.conv1(x)
     conv2 = net.conv2(nn.functional.max_pool2d(conv1, 2))
@@ -57,7 +62,7 @@ def _layer_outputs(net: nn.Module, x: torch.Tensor) -> dict[str, torch.Tensor]:
 
 
 def measure_activation_ranges(
-    net: nn.Module,
+    net: LeNet,
     mean: float,
     std: float,
     batches: Iterable[np.ndarray | torch.Tensor],
@@ -176,7 +181,7 @@ class QuantizedLeNet(nn.Module):
     quantized ``max_pool2d`` and an NCHW flattening, in about two thirds of the time.
     """
 
-    def __init__(self, folded: nn.Module, ranges: Mapping[str, list[float]]) -> None:
+    def __init__(self, folded: LeNet, ranges: Mapping[str, list[float]]) -> None:
         super().__init__()
         try:
             from torch.ao.nn import quantized as nnq
@@ -199,6 +204,7 @@ class QuantizedLeNet(nn.Module):
     @staticmethod
     def _conv(nnq, conv: nn.Conv2d, value_range: list[float]):
         q = nnq.Conv2d(conv.in_channels, conv.out_channels, conv.kernel_size)
+        assert conv.bias is not None  # LeNet's convolutions have biases
         q.set_weight_bias(_per_channel_qint8(conv.weight), conv.bias.detach().float())
         q.scale, q.zero_point = _output_quantisation(*value_range)
         return q
@@ -240,7 +246,7 @@ class FloatLeNet(nn.Module):
     """The float32 / bfloat16 inference copy: the folded LeNet's layers, channels-last, pooled
     with :func:`max_pool_2x2` (LeNet's forward otherwise)."""
 
-    def __init__(self, folded: nn.Module) -> None:
+    def __init__(self, folded: LeNet) -> None:
         super().__init__()
         self.conv1, self.conv2, self.fc1, self.fc2 = folded.conv1, folded.conv2, folded.fc1, folded.fc2
 
@@ -271,7 +277,7 @@ def torch_threads(threads: int | None) -> Iterator[None]:
 
 
 def build_inference_net(
-    net: nn.Module,
+    net: LeNet,
     mean: float,
     std: float,
     precision: str,
@@ -291,7 +297,9 @@ def build_inference_net(
                 "'activation_ranges'; add them with `vpenv detector calibrate`)"
             )
         return QuantizedLeNet(folded.cpu(), activation_ranges).eval()
-    return FloatLeNet(folded.to(device, FLOAT_DTYPES[precision]).to(memory_format=torch.channels_last)).eval()
+    moved = folded.to(device, FLOAT_DTYPES[precision])
+    # torch's stubs of Module.to lack its memory_format keyword
+    return FloatLeNet(moved.to(memory_format=torch.channels_last)).eval()  # type: ignore[call-overload]
 
 
 def to_pixels(images: np.ndarray | torch.Tensor, precision: str, device: torch.device) -> torch.Tensor:

@@ -5,7 +5,7 @@ evaluate`` and ``vpenv experiment offline`` accept any object that has
 
 * ``hand``: the :class:`~vpenv.grasp.hand.HandGeometry` its grasps are made for (mesh labels and
   the target neighbourhood's grasp centre use it), and
-* ``detect(cloud, rng, centre=None, radius=None, keep=None, neighbourhood=None)`` returning a
+* ``detect(cloud, rng, centre=None, radius=None, *, keep=None, neighbourhood=None)`` returning a
   :class:`~vpenv.grasp.grasps.GraspSet` (poses, widths, scores) or a
   :class:`~vpenv.grasp.detector.Detection`.
 
@@ -38,7 +38,10 @@ KeepFilter = Callable[[GraspSet], NDArray[np.bool_]]
 class Detector(Protocol):
     """A grasp detector (see the module docstring)."""
 
-    hand: HandGeometry
+    @property
+    def hand(self) -> HandGeometry:
+        """The hand geometry the candidates are made for (read-only)."""
+        ...
 
     def detect(
         self,
@@ -46,6 +49,7 @@ class Detector(Protocol):
         rng: np.random.Generator,
         centre: NDArray | None = None,
         radius: float | None = None,
+        *,
         keep: KeepFilter | None = None,
         neighbourhood: TargetNeighbourhood | None = None,
     ) -> Any:

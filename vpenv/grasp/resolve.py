@@ -190,7 +190,7 @@ def load_factory(spec: str):
         module = importlib.import_module(module_name)
     except ImportError as exc:
         raise ImportError(f"detector {spec!r}: cannot import module {module_name!r} ({exc})") from exc
-    factory = module
+    factory: Any = module
     for part in attr.split("."):
         factory = getattr(factory, part, None)
         if factory is None:

@@ -252,7 +252,7 @@ class CandidateSampler:
         keep = finite_rows(pts)
         if normals is not None:
             keep &= finite_rows(normals) & (np.einsum("ij,ij->i", normals, normals) > 0)
-        if centre is not None:
+        if centre is not None and radius is not None:  # both or neither (checked above)
             centre = np.asarray(centre, dtype=np.float64).reshape(3)
             if not np.all(np.isfinite(centre)):
                 raise ValueError(f"centre must be finite, got {centre}")
@@ -549,7 +549,11 @@ class CandidateSampler:
             os_index = os_grid.ravel()
             counts = np.tile(np.bincount(seg, minlength=n_s), n_o)
         else:  # rotating about the approach moves points in and out of the hand's height
-            take = allowed[:, seg] if about_curvature else np.abs(self._z_rows @ xyz1) < f32(h.hand_height)
+            take = (
+                allowed[:, seg]
+                if about_curvature and allowed is not None
+                else np.abs(self._z_rows @ xyz1) < f32(h.hand_height)
+            )
             if not about_curvature and allowed is not None:
                 take &= allowed[:, seg]
             # (o, p) in row-major order, as np.nonzero(take); flat gathers from the (2 O, P) ut.

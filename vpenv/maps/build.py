@@ -26,6 +26,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
 from vpenv import numerics
 from vpenv.execution import Engine, as_engine
@@ -297,7 +298,10 @@ class ObjectCollector:
                     exp["tp"].append(counts[1])
                 if progress is not None:
                     progress()
-        cat = lambda xs, dtype=np.float64: np.concatenate(xs).astype(dtype) if xs else np.zeros(0, dtype)  # noqa: E731
+
+        def cat(xs: list[NDArray], dtype: Any = np.float64) -> NDArray[Any]:
+            return np.concatenate(xs).astype(dtype) if xs else np.zeros(0, dtype)
+
         n_det = sum(len(x) for x in det["theta"])
         return MapRecords(
             det_theta=cat(det["theta"]),
@@ -309,9 +313,9 @@ class ObjectCollector:
             exp_theta=cat(exp["theta"]),
             exp_phi=cat(exp["phi"]),
             exp_object=np.zeros(sum(len(x) for x in exp["theta"]), np.int32),
-            object_names=[model.name],
-            object_views=[cfg.views],
-            object_gt_grasps=[len(gt_grasps)],
+            object_names=np.asarray([model.name]),
+            object_views=np.asarray([cfg.views], np.int32),
+            object_gt_grasps=np.asarray([len(gt_grasps)], np.int32),
             meta={
                 "category": model.category,
                 "seconds": time.perf_counter() - start,

@@ -62,8 +62,9 @@ class MapRecords:
     object_views: NDArray[np.int32]
     object_gt_grasps: NDArray[np.int32]
     meta: dict[str, Any] = field(default_factory=dict)
-    exp_positives: NDArray[np.int32] | None = None
-    exp_true_positives: NDArray[np.int32] | None = None
+    # ``None`` (not recorded) becomes zeros in __post_init__: an array from then on
+    exp_positives: NDArray[np.int32] = None  # type: ignore[assignment]
+    exp_true_positives: NDArray[np.int32] = None  # type: ignore[assignment]
 
     def __post_init__(self) -> None:
         f32 = lambda a: np.asarray(a, dtype=np.float32).reshape(-1)  # noqa: E731
@@ -122,8 +123,8 @@ class MapRecords:
 
     @classmethod
     def empty(cls, meta: dict[str, Any] | None = None) -> MapRecords:
-        z = np.zeros(0)
-        return cls(z, z, z, z.astype(bool), z, z, z, z, z, np.zeros(0, dtype=np.str_), z, z, dict(meta or {}))
+        f, i = np.zeros(0, np.float32), np.zeros(0, np.int32)
+        return cls(f, f, f, np.zeros(0, bool), i, i, f, f, i, np.zeros(0, dtype=np.str_), i, i, dict(meta or {}))
 
     @classmethod
     def concatenate(cls, parts: list[MapRecords], meta: dict[str, Any] | None = None) -> MapRecords:
@@ -165,7 +166,7 @@ class MapRecords:
                 or lacks arrays.
         """
         data, meta = load_tagged_npz(path, _FORMAT, "map-records", meta=("meta",), required=_ARRAY_FIELDS)
-        arrays = {name: data[name] for name in _ARRAY_FIELDS}
+        arrays: dict[str, Any] = {name: data[name] for name in _ARRAY_FIELDS}
         for name in _OPTIONAL_FIELDS:  # absent in files written before they existed
             arrays[name] = data.get(name)
         return cls(**arrays, meta=meta["meta"])

@@ -48,7 +48,7 @@ def read_mesh(path: str | os.PathLike, scale: float = 1.0) -> trimesh.Trimesh:
     if not scale > 0 or not np.isfinite(scale):
         raise ValueError(f"mesh scale must be a positive number, got {scale!r} for {path}")
     try:
-        loaded = trimesh.load(str(path), force="mesh", process=True)
+        loaded: object = trimesh.load(str(path), force="mesh", process=True)
     except Exception as exc:  # trimesh raises many types for bad files
         raise MeshError(f"cannot read mesh file {path}: {type(exc).__name__}: {exc}") from exc
     if isinstance(loaded, trimesh.Scene):  # force='mesh' of an empty scene
@@ -130,6 +130,7 @@ def _read_parts(path: Path) -> list[trimesh.Trimesh]:
     if isinstance(loaded, trimesh.Scene):
         geoms = [g for g in loaded.dump() if isinstance(g, trimesh.Trimesh)]
     else:
+        assert isinstance(loaded, trimesh.Trimesh)  # a single mesh when not a scene
         geoms = list(loaded.split(only_watertight=False))
     return [g.convex_hull for g in geoms if len(g.vertices) >= 4]
 

@@ -51,12 +51,13 @@ def _load_part(part: str, seed: int) -> list[ObjectModel]:
         kind, arg, options = _parse_part(part)
     except ValueError as exc:
         raise ValueError(f"object set {part!r}: bad options ({exc})") from exc
+    models: list[ObjectModel]
     if kind in ("boxes", "cylinders"):
         count = _number(options, "n", int, DEFAULT_COUNT, part)
         models = (make_boxes if kind == "boxes" else make_cylinders)(count=count, seed=seed)
     elif kind == "shapes":
         count = _number(options, "n", int, DEFAULT_SHAPES, part)
-        models = make_shapes(count=count, seed=seed, family=options.pop("family", None))
+        models = [*make_shapes(count=count, seed=seed, family=options.pop("family", None))]
     elif kind == "pybullet":
         models = make_pybullet_set()
     elif kind == "dir":

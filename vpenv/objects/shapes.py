@@ -88,7 +88,8 @@ _POW = np.frompyfunc(math.pow, 2, 1)  # the C library's pow (numpy's float64 pow
 
 def _pow(x: NDArray[np.float64], p: float) -> NDArray[np.float64]:
     """``x ** p`` for ``x >= 0`` element by element with the C library's ``pow`` (same on every CPU)."""
-    return _POW(np.asarray(x, dtype=np.float64), float(p)).astype(np.float64)
+    # numpy's stubs type a ufunc's result as a scalar or an array; an array in gives an array
+    return _POW(np.asarray(x, dtype=np.float64), float(p)).astype(np.float64)  # type: ignore[union-attr]
 
 
 def shape_seed(seed: int, index: int) -> np.random.SeedSequence:
@@ -258,7 +259,7 @@ class ShapeMesh(trimesh.Trimesh):
     collision pieces and the convexity test all read it)."""
 
     @property
-    def convex_hull(self) -> trimesh.Trimesh:  # type: ignore[override]
+    def convex_hull(self) -> trimesh.Trimesh:
         return outward_hull(self)
 
 

@@ -72,7 +72,7 @@ def object_cloud(
     r0, r1, c0, c1 = box
     window = backproject(image.depth, image.intrinsics, window=box)
     near = near[r0:r1, c0:c1]
-    if centre is not None:
+    if centre is not None and radius is not None:  # both or neither (checked above)
         centre_cam = numerics.matmul(np.asarray(centre, dtype=np.float64) - origin, rot)
         with np.errstate(invalid="ignore"):
             offset = window - centre_cam

@@ -159,7 +159,9 @@ class TruePools:
         for index, canonical in enumerate(self._placements(model)):
             if resting_motion(canonical, pose) is not None:
                 pool = self.get(model, index, canonical, truth)
-                return PlacedPool(pool, resting_motion(pool.canonical, pose))
+                motion = resting_motion(pool.canonical, pose)
+                assert motion is not None  # the pool's placement is this resting pose turned about z
+                return PlacedPool(pool, motion)
         return None
 
     def get(self, model: ObjectModel, index: int, canonical: NDArray, truth: MeshGroundTruth) -> TruePool:

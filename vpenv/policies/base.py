@@ -55,6 +55,13 @@ def best_feasible(preferences: NDArray, obs: dict[str, NDArray]) -> int:
     return int(np.argmax(np.where(feasible_mask(obs, preferences.size), preferences, -np.inf)))
 
 
+def space_shape(space: spaces.Space) -> tuple[int, ...]:
+    """``space.shape``, which gymnasium types as optional: the spaces the policies read have one."""
+    shape = space.shape
+    assert shape is not None, f"{space} has no shape"
+    return shape
+
+
 def check_observation_shapes(shapes: Mapping[str, Sequence[int]], observation_space: spaces.Space, source: str) -> None:
     """Raise ValueError unless the env's Dict observation has exactly the keys of ``shapes``,
     with those shapes (``source`` names the trained model in the message)."""
@@ -66,7 +73,7 @@ def check_observation_shapes(shapes: Mapping[str, Sequence[int]], observation_sp
             "(include_depth must match)"
         )
     for key, space in observation_space.spaces.items():
-        if tuple(space.shape) != tuple(shapes[key]):
+        if tuple(space_shape(space)) != tuple(shapes[key]):
             raise ValueError(
                 f"observation {key!r}: {source} expects shape {tuple(shapes[key])}, env gives {space.shape}"
             )

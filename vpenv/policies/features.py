@@ -32,6 +32,8 @@ from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from stable_baselines3.dqn.policies import DQNPolicy, QNetwork
 from torch import nn
 
+from vpenv.policies.base import space_shape
+
 #: Observation keys the extractor needs (``depth`` is optional).
 REQUIRED_KEYS = ("target_position", "target_rotation", "category", "view_directions", "view_angles", "action_mask")
 #: Number of per-view input features built in :meth:`ViewScoringExtractor.view_inputs`.
@@ -91,22 +93,22 @@ class ViewScoringExtractor(BaseFeaturesExtractor):
             raise ValueError(f"observation space lacks keys {missing} of the ViewpointGrasp contract")
         if context_dim <= 0 or hidden_dim <= 0:
             raise ValueError(f"context_dim and hidden_dim must be positive, got {context_dim}, {hidden_dim}")
-        num_views = int(observation_space["action_mask"].shape[0])
+        num_views = int(space_shape(observation_space["action_mask"])[0])
         super().__init__(observation_space, features_dim=num_views + context_dim)
         self.num_views = num_views
         self.context_dim = context_dim
         self.use_depth = bool(use_depth and "depth" in observation_space.spaces)
 
         self.use_category = bool(use_category)
-        vector_dim = 3 + 6 + (int(observation_space["category"].shape[0]) if self.use_category else 0)
+        vector_dim = 3 + 6 + (int(space_shape(observation_space["category"])[0]) if self.use_category else 0)
         self.vector_net = _mlp([vector_dim, hidden_dim, context_dim])
         if self.use_depth:
-            depth_space = observation_space["depth"]
-            if len(depth_space.shape) != 3:
-                raise ValueError(f"depth must be channel-first (C, H, W), got shape {depth_space.shape}")
+            depth_shape = space_shape(observation_space["depth"])
+            if len(depth_shape) != 3:
+                raise ValueError(f"depth must be channel-first (C, H, W), got shape {depth_shape}")
             c1, c2, c3 = cnn_channels
             self.depth_net = nn.Sequential(
-                nn.Conv2d(depth_space.shape[0], c1, kernel_size=5, stride=2, padding=2),
+                nn.Conv2d(depth_shape[0], c1, kernel_size=5, stride=2, padding=2),
                 nn.ReLU(),
                 nn.Conv2d(c1, c2, kernel_size=3, stride=2, padding=1),
                 nn.ReLU(),
@@ -123,7 +125,9 @@ class ViewScoringExtractor(BaseFeaturesExtractor):
     @property
     def score_layer(self) -> nn.Linear:
         """The last (linear) layer of the per-view scorer."""
-        return self.scorer[-1]
+        layer = self.scorer[-1]
+        assert isinstance(layer, nn.Linear)
+        return layer
 
     def context(self, obs: dict[str, th.Tensor]) -> th.Tensor:
         """Context vector ``(B, context_dim)``."""
@@ -182,7 +186,7 @@ def _check_discrete(observation_space: gym.Space, action_space: gym.Space) -> in
         raise TypeError(f"view-scoring policies need a Discrete action space, got {action_space}")
     if not isinstance(observation_space, spaces.Dict) or "action_mask" not in observation_space.spaces:
         raise ValueError("view-scoring policies need the ViewpointGrasp Dict observation (with 'action_mask')")
-    num_views = int(observation_space["action_mask"].shape[0])
+    num_views = int(space_shape(observation_space["action_mask"])[0])
     if int(action_space.n) != num_views:
         raise ValueError(f"action space has {action_space.n} actions but the observation has {num_views} views")
     return num_views
@@ -204,7 +208,9 @@ def _actor_critic_kwargs(kwargs: dict[str, Any]) -> dict[str, Any]:
 class _ViewScoringActorCriticMixin:
     """Replace the actor's linear head by the per-view scores (shared over views)."""
 
-    def _build(self, lr_schedule) -> None:  # type: ignore[no-untyped-def]
+    action_net: nn.Module
+
+    def _build(self, lr_schedule) -> None:
         super()._build(lr_schedule)  # type: ignore[misc]
         self.action_net = ViewLogits(self.action_space.n)  # type: ignore[attr-defined]
         extractor = self.pi_features_extractor  # type: ignore[attr-defined]
@@ -213,7 +219,7 @@ class _ViewScoringActorCriticMixin:
             nn.init.orthogonal_(extractor.score_layer.weight, gain=0.01)
             nn.init.zeros_(extractor.score_layer.bias)
         self.optimizer = self.optimizer_class(  # type: ignore[attr-defined]
-            self.parameters(),
+            self.parameters(),  # type: ignore[attr-defined]
             lr=lr_schedule(1),
             **self.optimizer_kwargs,  # type: ignore[attr-defined]
         )
@@ -254,7 +260,8 @@ class ViewScoringDQNPolicy(DQNPolicy):
 
     def make_q_net(self) -> QNetwork:
         q_net = super().make_q_net()
-        q_net.q_net = ViewLogits(self.action_space.n)
+        assert isinstance(self.action_space, spaces.Discrete)  # checked in __init__
+        q_net.q_net = ViewLogits(int(self.action_space.n))  # type: ignore[assignment]  # SB3 types it a Sequential
         return q_net
 
 

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from gymnasium import spaces
@@ -24,7 +24,11 @@ from vpenv.policies.base import (
     check_observation_shapes,
     feasible_mask,
     require_modules,
+    space_shape,
 )
+
+if TYPE_CHECKING:
+    from stable_baselines3.common.base_class import BaseAlgorithm
 
 INSTALL_HINT = 'pip install "vpenv[train]"'
 #: Module prefix of the policy classes in models saved before the policies moved into ``vpenv``.
@@ -38,7 +42,7 @@ def require_sb3() -> None:
     )
 
 
-def detect_algorithm(path: str | os.PathLike) -> str:
+def detect_algorithm(path: str | Path) -> str:
     """``"ppo_mask"``, ``"ppo"``, ``"a2c"`` or ``"dqn"``: the algorithm that saved ``path``."""
     require_sb3()
     from sb3_contrib.common.maskable.policies import MaskableActorCriticPolicy
@@ -93,13 +97,13 @@ def legacy_custom_objects(path: str | os.PathLike) -> dict[str, Any]:
     return {"policy_class": getattr(module, saved[1])}
 
 
-def algorithm_class(name: str) -> type:
+def algorithm_class(name: str) -> type[BaseAlgorithm]:
     """The SB3 algorithm class for ``name`` (``ppo``, ``ppo_mask``, ``a2c``, ``dqn``)."""
     require_sb3()
     from sb3_contrib import MaskablePPO
     from stable_baselines3 import A2C, DQN, PPO
 
-    classes = {"ppo": PPO, "ppo_mask": MaskablePPO, "a2c": A2C, "dqn": DQN}
+    classes: dict[str, type[BaseAlgorithm]] = {"ppo": PPO, "ppo_mask": MaskablePPO, "a2c": A2C, "dqn": DQN}
     if name not in classes:
         raise ValueError(f"unknown algorithm {name!r}; known: {', '.join(sorted(classes))}")
     return classes[name]
@@ -138,7 +142,7 @@ class LearnedPolicy(SavedModelPolicy):
             if observation_space != self.observation_space:
                 raise ValueError(f"model {self.path} observes {self.observation_space}, the env {observation_space}")
             return
-        shapes = {key: space.shape for key, space in self.observation_space.spaces.items()}
+        shapes = {key: space_shape(space) for key, space in self.observation_space.spaces.items()}
         check_observation_shapes(shapes, observation_space, f"model {self.path}")
 
     def reset(self, seed: int | None = None) -> None:
@@ -151,7 +155,7 @@ class LearnedPolicy(SavedModelPolicy):
             raise TypeError("action preferences exist only for a Discrete action space")
         import torch as th
 
-        policy = self.model.policy
+        policy: Any = self.model.policy  # a DQNPolicy or an actor-critic policy
         obs_tensor, _ = policy.obs_to_tensor(obs)
         with th.no_grad():
             if self.algo == "dqn":

@@ -26,7 +26,13 @@ import numpy as np
 from gymnasium import spaces
 from numpy.typing import NDArray
 
-from vpenv.policies.base import SavedModelPolicy, best_feasible, check_observation_shapes, require_modules
+from vpenv.policies.base import (
+    SavedModelPolicy,
+    best_feasible,
+    check_observation_shapes,
+    require_modules,
+    space_shape,
+)
 
 INSTALL_HINT = 'pip install "vpenv[rllib]"'
 #: The JSON sidecar written into the checkpoint folder by the RLlib learner.
@@ -57,7 +63,7 @@ def observation_record(observation_space: spaces.Space) -> dict[str, Any]:
         raise ValueError(f"expected a Dict observation space, got {observation_space}")
     return {
         "observation_keys": list(observation_space.spaces),
-        "observation_shapes": {key: list(space.shape) for key, space in observation_space.spaces.items()},
+        "observation_shapes": {key: list(space_shape(space)) for key, space in observation_space.spaces.items()},
         "observation_size": int(spaces.flatdim(observation_space)),
     }
 
@@ -112,7 +118,7 @@ class RLlibPolicy(SavedModelPolicy):
             self.module = RLModule.from_checkpoint(str(folder))
         except Exception as exc:  # RLlib raises many kinds on a damaged folder
             raise ValueError(f"{path}: cannot load the RLModule from {folder} ({type(exc).__name__}: {exc})") from exc
-        self.module.eval()
+        self.module.eval()  # type: ignore[attr-defined]  # a torch RLModule
         self.num_actions = int(self.sidecar["num_actions"])
         module_actions = getattr(self.module.action_space, "n", None)
         if module_actions is not None and int(module_actions) != self.num_actions:
@@ -134,6 +140,7 @@ class RLlibPolicy(SavedModelPolicy):
                 f"checkpoint {self.path}: the module observes {tuple(module_shape)}, "
                 f"the flattened env observation has {record['observation_size']} entries"
             )
+        assert isinstance(observation_space, spaces.Dict)  # check_observation_shapes checked it
         self.observation_space = observation_space
 
     def reset(self, seed: int | None = None) -> None:

@@ -128,10 +128,11 @@ def _chain() -> tuple[tuple[FloatArray, ...], tuple[FloatArray, ...], FloatArray
     for i in range(1, 8):
         joint = joints[f"panda_joint{i}"]
         origins.append(origin(joint))
-        axes.append(_floats(joint.find("axis").get("xyz")))
-        limit = joint.find("limit")
-        lower.append(float(limit.get("lower")))
-        upper.append(float(limit.get("upper")))
+        axis, limit = joint.find("axis"), joint.find("limit")
+        assert axis is not None and limit is not None  # the Panda URDF's arm joints have both
+        axes.append(_floats(axis.get("xyz")))
+        lower.append(float(limit.attrib["lower"]))
+        upper.append(float(limit.attrib["upper"]))
     flange_to_hand = numerics.batched_matmul(origin(joints["panda_joint8"]), origin(joints["panda_hand_joint"]))
     return tuple(origins), tuple(axes), flange_to_hand, np.array(lower), np.array(upper)
 
@@ -227,8 +228,8 @@ class PandaArm:
     grasp_to_hand = GRASP_TO_HAND
     hand_to_tcp = HAND_TO_TCP
     finger_open = FINGER_OPEN
-    finger_links = FINGER_JOINTS
-    friction_links = (*FINGER_JOINTS, *range(8))
+    finger_links: tuple[int, ...] = FINGER_JOINTS
+    friction_links: tuple[int, ...] = (*FINGER_JOINTS, *range(8))
     joint_errors = True
 
     def __init__(

@@ -58,6 +58,7 @@ import math
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass, field, replace
 from functools import cache
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -79,7 +80,7 @@ def _floats(text: str | None) -> FloatArray:
 
 
 @cache
-def _link_masses() -> tuple[tuple[int, float, tuple[float, float, float]], ...]:
+def _link_masses() -> tuple[tuple[int, float, tuple[float, ...]], ...]:
     """``(frame, mass kg, centre of mass)`` of every moving link, from the URDF's ``<inertial>``:
     frames 0-6 are ``panda_link1``-``panda_link7`` (each in its own frame), 7 is ``panda_hand``
     (the hand and the two fingers at zero travel, in the hand frame; the fingers open
@@ -92,8 +93,9 @@ def _link_masses() -> tuple[tuple[int, float, tuple[float, float, float]], ...]:
         element = links[name].find("inertial")
         if element is None:
             return 0.0, np.zeros(3)
-        origin = element.find("origin")
-        return float(element.find("mass").get("value")), _floats(None if origin is None else origin.get("xyz"))
+        origin, mass = element.find("origin"), element.find("mass")
+        assert mass is not None  # an <inertial> has a <mass>
+        return float(mass.attrib["value"]), _floats(None if origin is None else origin.get("xyz"))
 
     out = []
     for i in range(7):
@@ -164,14 +166,14 @@ class ErrorPreset:
     joint_sigma: float = 0.0
     mount_translation: float = 0.0
     mount_rotation: float = 0.0
-    compliance_sigma: tuple[float, ...] | float = (0.0,) * 7
+    compliance_sigma: tuple[float, ...] = (0.0,) * 7  # a scalar given is made every joint's
     depth_scale_sigma: float = 0.0
 
     def __post_init__(self) -> None:
-        compliance = self.compliance_sigma
-        if np.ndim(compliance) == 0:
-            compliance = (compliance,) * 7
-        compliance = tuple(float(v) for v in compliance)
+        given: Any = self.compliance_sigma  # a scalar or 7 values
+        if np.ndim(given) == 0:
+            given = (given,) * 7
+        compliance = tuple(float(v) for v in given)
         if len(compliance) != 7:
             raise ValueError(f"ErrorPreset.compliance_sigma needs 7 values, got {len(compliance)}")
         object.__setattr__(self, "compliance_sigma", compliance)

@@ -123,7 +123,7 @@ def hand_urdf_text() -> str:
             for child in list(material):
                 material.remove(child)
         for mesh in link.iter("mesh"):
-            mesh.set("filename", str(source.parent / mesh.get("filename").removeprefix("package://")))
+            mesh.set("filename", str(source.parent / mesh.attrib["filename"].removeprefix("package://")))
         robot.append(link)
     for name in HAND_JOINTS:
         robot.append(copy.deepcopy(joints[name]))
@@ -236,8 +236,8 @@ class FloatingHand:
     grasp_to_hand = GRASP_TO_HAND
     hand_to_tcp = HAND_TO_TCP
     finger_open = FINGER_OPEN
-    finger_links = (0, 1)
-    friction_links = (0, 1, -1)
+    finger_links: tuple[int, ...] = (0, 1)
+    friction_links: tuple[int, ...] = (0, 1, -1)
     joint_errors = False
     max_force = MAX_FORCE
 

@@ -233,6 +233,7 @@ class GraspExecutor:
         answer: Reach = self.reach.grasp(pose, ignore=ignore, twin=False)
         if not answer.reachable:
             return "unreachable_grasp", plan
+        assert answer.joints is not None  # a reachable answer has joints
         pre = pose.copy()
         pre[:3, 3] -= pose[:3, 0] * p.pregrasp_distance
         retreat = solver.line(answer.joints, pose, pre, p.cartesian_step)
@@ -247,6 +248,7 @@ class GraspExecutor:
             via_answer = self.reach.grasp(via, ignore=others, twin=False)
             if not via_answer.reachable:
                 return "path_collision", plan
+            assert via_answer.joints is not None
             path = np.concatenate(
                 [
                     solver.joint_line(start, via_answer.joints, p.joint_step),
@@ -373,7 +375,7 @@ class GraspExecutor:
                     best = candidate
             judged = judge(target.body_id) if target is not None and target.body_id in twins else best
             held_any = best is not None and best[1] == 2 and best[2] >= p.success_height
-            outcome.held = best[0] if held_any else None
+            outcome.held = best[0] if held_any and best is not None else None
             if judged is not None:
                 outcome.finger_contacts, outcome.lift = int(judged[1]), float(judged[2])
             success = judged is not None and judged[1] == 2 and judged[2] >= p.success_height

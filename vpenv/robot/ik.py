@@ -324,7 +324,8 @@ class PandaSolver:
         distance = float(np.linalg.norm(goal[:3, 3] - start[:3, 3]))
         steps = max(1, int(math.ceil(distance / step)))
         to_tcp = numerics.batched_matmul(hand_from_grasp(np.eye(4)), make_pose(np.eye(3), [0.0, 0.0, 0.105]))
-        q, path = joints, []
+        q = joints
+        path: list[FloatArray] = []
         for k in range(1, steps + 1):
             pose = start.copy()
             pose[:3, 3] = start[:3, 3] + (goal[:3, 3] - start[:3, 3]) * (k / steps)
@@ -513,6 +514,7 @@ class Reachability:
                 best = answer
             if answer.reason in ("behind_base", "camera_in_table", "camera_in_object"):
                 return answer  # the same for every roll
+        assert best is not None  # rolls >= 1
         return best
 
     def view(self, position: ArrayLike, target: ArrayLike, rolls: int = 1, ignore: tuple[int, ...] = ()) -> Reach:

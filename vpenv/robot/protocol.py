@@ -31,7 +31,6 @@ built before any scene).
 from __future__ import annotations
 
 import importlib
-from collections.abc import Callable
 from contextlib import AbstractContextManager
 from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 
@@ -196,8 +195,14 @@ class Robot(Protocol):
     def remove(self) -> None: ...
 
 
-#: A robot factory: ``factory(scene, intrinsics=...)`` -> :class:`Robot`, with a ``hand`` attribute.
-RobotFactory = Callable[..., Robot]
+class RobotFactory(Protocol):
+    """A robot factory: ``factory(scene, intrinsics=...)`` -> :class:`Robot`, with a ``hand``
+    attribute (a robot class is one)."""
+
+    @property
+    def hand(self) -> HandGeometry: ...
+
+    def __call__(self, scene: Scene, *, intrinsics: CameraIntrinsics | None = None) -> Robot: ...
 
 
 def robot_class(spec: str | RobotFactory) -> RobotFactory:

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Literal, overload
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -163,6 +164,34 @@ class DepthImage:
         """``(H, W, 3)`` world-frame points, NaN where invalid."""
         cam = self.points_camera()
         return numerics.transform(cam.reshape(-1, 3), self.pose).reshape(cam.shape)
+
+    @overload
+    def to_point_cloud(
+        self,
+        min_height: float | None = ...,
+        max_incidence_deg: float = ...,
+        normal_window: int = ...,
+        return_index: Literal[False] = ...,
+    ) -> PointCloud: ...
+
+    @overload
+    def to_point_cloud(
+        self,
+        min_height: float | None = ...,
+        max_incidence_deg: float = ...,
+        normal_window: int = ...,
+        *,
+        return_index: Literal[True],
+    ) -> tuple[PointCloud, NDArray[np.int64]]: ...
+
+    @overload
+    def to_point_cloud(
+        self,
+        min_height: float | None = ...,
+        max_incidence_deg: float = ...,
+        normal_window: int = ...,
+        return_index: bool = ...,
+    ) -> PointCloud | tuple[PointCloud, NDArray[np.int64]]: ...
 
     def to_point_cloud(
         self,

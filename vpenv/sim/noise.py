@@ -51,7 +51,7 @@ from dataclasses import dataclass
 from typing import Any, ClassVar, Protocol, runtime_checkable
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 from vpenv.noise_names import NOISE_MODELS
 from vpenv.sim.intrinsics import CameraIntrinsics
@@ -71,7 +71,7 @@ class _Scratch(threading.local):
 _SCRATCH = _Scratch()
 
 
-def _scratch(slot: str, shape: tuple[int, ...], dtype: type = np.float32) -> NDArray:
+def _scratch(slot: str, shape: tuple[int, ...], dtype: type | np.dtype = np.float32) -> NDArray:
     """This thread's reusable, uninitialised buffer for ``slot`` at this shape and type. Only for
     temporaries, never returned to a caller; the cache is emptied when it passes 64 MB (a caller
     keeps the buffers it already has)."""
@@ -167,7 +167,7 @@ def _rays(intrinsics: CameraIntrinsics) -> tuple[NDArray, NDArray, NDArray]:
     out = tuple(np.ascontiguousarray(a, dtype=_F32) for a in arrays)
     for array in out:
         array.setflags(write=False)
-    return out
+    return out[0], out[1], out[2]
 
 
 def _check_shape(depth: NDArray, intrinsics: CameraIntrinsics) -> NDArray:
@@ -428,7 +428,7 @@ def _pixel_maps(intrinsics: CameraIntrinsics) -> tuple[NDArray, NDArray, NDArray
     maps = tuple(np.ascontiguousarray(np.broadcast_to(a, shape)).reshape(-1) for a in (x, y, inv_norm, border))
     for array in maps:
         array.setflags(write=False)
-    return maps
+    return maps[0], maps[1], maps[2], maps[3]
 
 
 def _near_far_steps(steps: NDArray, width: int, lo: NDArray, hi: NDArray, o: int) -> None:
@@ -1075,7 +1075,7 @@ class SR300Noise(_DropoutNoise, name="sr300"):
         z = np.asarray(z)
         return self.sigma_base + self.sigma_quad * z * z
 
-    def edge_step(self, z: NDArray, intrinsics: CameraIntrinsics) -> NDArray:
+    def edge_step(self, z: ArrayLike, intrinsics: CameraIntrinsics) -> NDArray:
         """The smallest depth step (m) to a neighbour that counts as a depth edge at depth ``z``:
         more than a surface at ``grazing_end_deg`` gives between neighbouring pixels."""
         return np.asarray(z) * (math.tan(math.radians(self.grazing_end_deg)) / min(intrinsics.fx, intrinsics.fy))

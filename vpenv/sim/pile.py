@@ -517,6 +517,7 @@ class Pile:
         return placed
 
     def _find(self, obj: PlacedObject | int) -> PlacedObject:
+        assert self.round is not None  # remove() checked it
         for placed in self.round.objects:
             if placed is obj or (isinstance(obj, (int, np.integer)) and placed.body_id == int(obj)):
                 return placed
@@ -526,6 +527,7 @@ class Pile:
         """Let the pile's objects settle from where they are (in the pile's world, as in :meth:`pour`)."""
         world = self._world()
         try:
+            assert self.round is not None, "no pile: call pour() first"
             twins = [self._add(world, o.model, o.pose) for o in self.round.objects]
             result = self._settle(world)
             for original, twin in zip(list(self.round.objects), twins):

@@ -215,12 +215,13 @@ def render_card(card: dict) -> str:
         ]
         for key in sorted(card["variants"], key=int, reverse=True):
             v = card["variants"][key]
-            cells = [v.get("test") or {}] + [(v.get("test_by_precision") or {}).get(p) or {} for p in FAST_PRECISIONS]
-            text = [f"{format_value(c.get('accuracy'))} ({format_value(c.get('roc_auc'))})" for c in cells]
+            tests = [v.get("test") or {}] + [(v.get("test_by_precision") or {}).get(p) or {} for p in FAST_PRECISIONS]
+            text = [f"{format_value(c.get('accuracy'))} ({format_value(c.get('roc_auc'))})" for c in tests]
             cal = v.get("calibration") or {}
             how = f"{cal.get('samples')} training images, seed {cal.get('seed')}" if cal else "none"
             lines.append(f"| {key} | " + " | ".join(text) + f" | {how} |")
-        commands = sorted({(v.get("calibration") or {}).get("command") for v in card["variants"].values()} - {None})
+        given = {(v.get("calibration") or {}).get("command") for v in card["variants"].values()}
+        commands = sorted(c for c in given if c is not None)
         if commands:
             lines += ["", "Calibrated by " + "; ".join(f"`{c}`" for c in commands) + "."]
     for note in card.get("notes", []):

@@ -202,7 +202,8 @@ def train_classifier(
     sample = images15[np.sort(probe)][:, chan].astype(np.float32) / 255.0
     mean, std = float(sample.mean()), float(sample.std() or 1.0)
 
-    net = LeNet(channels, size).to(memory_format=torch.channels_last)
+    # torch's stubs of Module.to lack its memory_format keyword
+    net = LeNet(channels, size).to(memory_format=torch.channels_last)  # type: ignore[call-overload]
     classifier = GraspClassifier(net, mean, std, "cpu", batch_size=512)
     n_pos = int(labels[train_idx].sum())
     n_neg = len(train_idx) - n_pos

@@ -36,6 +36,7 @@ from __future__ import annotations
 import json
 import os
 import warnings
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 from functools import lru_cache
 from pathlib import Path
@@ -126,15 +127,7 @@ class GenerationConfig:
             raise ValueError(f"hand must be one of {', '.join(HANDS)}, got {self.hand!r}")
         if self.scenes not in SCENES:
             raise ValueError(f"scenes must be one of {', '.join(SCENES)}, got {self.scenes!r}")
-        if not self.view_kinds or any(k not in (1, 2, 3) for k in self.view_kinds):
-            raise ValueError(f"view_kinds must be a non-empty list of 1, 2, 3, got {list(self.view_kinds)}")
-        for name in ("piles", "pile_objects", "views_per_kind"):
-            least = 0 if name == "piles" else 1
-            value = getattr(self, name)
-            if isinstance(value, bool) or int(value) != value or value < least:
-                raise ValueError(f"{name} must be an integer >= {least}, got {value!r}")
-        if self.test_piles is not None and (int(self.test_piles) != self.test_piles or self.test_piles < 0):
-            raise ValueError(f"test_piles must be an integer >= 0 or None, got {self.test_piles!r}")
+        self._check_pile_counts()
         if not (0 < self.fit_width <= 1.0):
             raise ValueError(f"fit_width must be in (0, 1] m, got {self.fit_width!r}")
         if not self.context_radius >= self.roi_radius:
@@ -153,6 +146,18 @@ class GenerationConfig:
             raise ValueError("max_per_class and num_samples must be >= 1")
         if self.max_per_set is not None and self.max_per_set < 1:
             raise ValueError("max_per_set must be >= 1 or None")
+
+    def _check_pile_counts(self) -> None:
+        """The pile scenes' view kinds and counts (a one-line ValueError for the first bad one)."""
+        if not self.view_kinds or any(k not in (1, 2, 3) for k in self.view_kinds):
+            raise ValueError(f"view_kinds must be a non-empty list of 1, 2, 3, got {list(self.view_kinds)}")
+        for name in ("piles", "pile_objects", "views_per_kind"):
+            least = 0 if name == "piles" else 1
+            value = getattr(self, name)
+            if isinstance(value, bool) or int(value) != value or value < least:
+                raise ValueError(f"{name} must be an integer >= {least}, got {value!r}")
+        if self.test_piles is not None and (int(self.test_piles) != self.test_piles or self.test_piles < 0):
+            raise ValueError(f"test_piles must be an integer >= 0 or None, got {self.test_piles!r}")
 
     def views_for(self, split: str) -> int:
         if split == "test" and self.test_views_per_object is not None:
@@ -202,7 +207,7 @@ def random_view(rng: np.random.Generator, target: NDArray, config: GenerationCon
     return np.asarray(target, dtype=np.float64) + distance * direction
 
 
-def generate_object(task: tuple[int, int, str, GenerationConfig]) -> dict[str, NDArray]:
+def generate_object(task: tuple[int, int, str, GenerationConfig]) -> dict[str, Any]:
     """Render and label all views of one object (runs in a worker process).
 
     ``task`` is ``(position in the split's object list, global object index, split, config)``;
@@ -220,8 +225,8 @@ def generate_object(task: tuple[int, int, str, GenerationConfig]) -> dict[str, N
     from vpenv.perception import Neighbourhood, PerceptionConfig, ViewEvaluator
     from vpenv.sim import Scene
 
-    position, object_index, split, config = task
-    model = _cached_objects(config, split)[position]
+    in_split, object_index, split, config = task
+    model = _cached_objects(config, split)[in_split]
     view_seed = config.seed if config.view_seed is None else config.view_seed
     rng = np.random.default_rng([view_seed, SPLIT_CODES[split], object_index])
     hand = config.hand_geometry()
@@ -244,7 +249,7 @@ def generate_object(task: tuple[int, int, str, GenerationConfig]) -> dict[str, N
         placed = scene.add_object(model, rng, collision="none")
         truth = MeshGroundTruth(placed.mesh_world, hand)
         bounds = placed.mesh_world.bounds
-        target = bounds.mean(axis=0)
+        target: NDArray[np.float64] = bounds.mean(axis=0)
         for view in range(config.views_for(split)):
             neighbourhood, aim = None, target
             if config.candidates == "target":
@@ -263,6 +268,7 @@ def generate_object(task: tuple[int, int, str, GenerationConfig]) -> dict[str, N
             if len(grasps) == 0:
                 continue
             labels = grasps.labels
+            assert labels is not None and detection.view is not None  # labelled against the mesh
             pos, neg = np.nonzero(labels)[0], np.nonzero(~labels)[0]
             take = np.concatenate(
                 [
@@ -329,7 +335,10 @@ def generate_dataset(
         return generate_pile_dataset(config, workers=workers, progress=progress, splits=splits, engine=engine)
     from tqdm.auto import tqdm
 
-    tasks, names, categories, object_splits = [], [], [], []
+    tasks: list[tuple[int, int, str, GenerationConfig]] = []
+    names: list[str] = []
+    categories: list[str] = []
+    object_splits: list[str] = []
     for split in splits:
         for position, model in enumerate(_cached_objects(config, split)):
             if config.views_for(split) == 0:
@@ -348,7 +357,7 @@ def generate_dataset(
         warnings.warn(f"skipped an object whose mesh cannot be used: {reason}", stacklevel=2)
     size = config.image_size
     images = [r["images"] for r in results]
-    data = {
+    data: dict[str, NDArray[Any]] = {
         "images": np.concatenate(images) if images else np.zeros((0, 15, size, size), np.uint8),
         "labels": np.concatenate([r["labels"] for r in results]) if results else np.zeros(0, bool),
         "view_index": np.concatenate([r["view_index"] for r in results]) if results else np.zeros(0, np.int32),
@@ -433,6 +442,7 @@ def load_dataset(path: str | os.PathLike, images: bool = True) -> dict[str, NDAr
         raise ValueError(f"{path}: not a vpenv detector dataset (missing {missing})")
     if images:
         shape, dtype = data["images"].shape, data["images"].dtype
+    assert shape is not None  # "images" is among the keys checked above
     if len(shape) != 4 or shape[1] != 15 or dtype != np.uint8:
         raise ValueError(f"{path}: images must be (N, 15, S, S) uint8, got {shape} {dtype}")
     n = shape[0]
@@ -521,7 +531,7 @@ def _concatenate_images(parts: list[dict[str, Any]]) -> NDArray[np.uint8]:
     return out
 
 
-def load_datasets(paths: list[str | os.PathLike]) -> dict[str, NDArray]:
+def load_datasets(paths: Sequence[str | os.PathLike]) -> dict[str, NDArray]:
     """Several dataset files merged (:func:`merge_datasets`), reading one file's images at a
     time into the merged array: the peak memory is the merged images plus one file's."""
     if len(paths) == 1:
@@ -529,7 +539,7 @@ def load_datasets(paths: list[str | os.PathLike]) -> dict[str, NDArray]:
     return merge_datasets([load_dataset(path, images=False) for path in paths])
 
 
-def load_dataset_files(paths: list[str | os.PathLike]) -> dict[str, NDArray]:
+def load_dataset_files(paths: Sequence[str | os.PathLike]) -> dict[str, NDArray]:
     """One dataset file, or several merged in memory (:func:`load_datasets`) with each part of
     the merged ``config`` naming the file it came from."""
     if len(paths) == 1:

@@ -372,8 +372,11 @@ def generate_pile_dataset(
     from tqdm.auto import tqdm
 
     check_piles(config, splits)
-    names, categories, object_splits, offsets = [], [], [], {}
-    tasks = []
+    names: list[str] = []
+    categories: list[str] = []
+    object_splits: list[str] = []
+    offsets: dict[str, int] = {}
+    tasks: list[tuple[int, int, str, Any]] = []
     for split in splits:
         models = fitting_objects(config, split)
         offsets[split] = len(names)
@@ -394,7 +397,7 @@ def generate_pile_dataset(
         values = [per_result(r) if per_result else r[key] for r in results]
         return np.concatenate(values).astype(dtype) if values else np.zeros(0, dtype)
 
-    data = {
+    data: dict[str, NDArray[Any]] = {
         "images": np.concatenate([r["images"] for r in results])
         if results
         else np.zeros((0, 15, size, size), np.uint8),

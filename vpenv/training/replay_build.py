@@ -33,11 +33,11 @@ def _episode_outcomes(env: gym.Env, seed: int) -> tuple[dict[str, NDArray], dict
     counts, with ``empty_view`` True and the view's angles from the observation.
     """
     obs, _ = env.reset(seed=int(seed))
-    base = env.unwrapped
+    base: Any = env.unwrapped  # the env's own API (action masks, evaluate_view)
     num_views = int(base.action_space.n)
     mask = np.asarray(base.action_masks(), dtype=bool)
     angles = np.asarray(obs["view_angles"], dtype=np.float32).reshape(num_views, 2)
-    outcomes = {name: np.zeros(num_views, dtype=dtype) for name, dtype in OUTCOME_FIELDS.items()}
+    outcomes: dict[str, NDArray] = {name: np.zeros(num_views, dtype=dtype) for name, dtype in OUTCOME_FIELDS.items()}
     outcomes["view_theta"][:] = angles[:, 0]
     outcomes["view_phi"][:] = angles[:, 1]
     outcomes["empty_view"][:] = True

@@ -249,9 +249,14 @@ def _start_ray(settings: RLlibSettings) -> bool:
     if ray.is_initialized():
         return False
     if settings.address:
-        ray.init(address=settings.address, logging_level="WARNING")
+        # Ray's stubs type logging_level an int; it takes a level name as logging does
+        ray.init(address=settings.address, logging_level="WARNING")  # type: ignore[arg-type]
     else:
-        ray.init(num_cpus=max(1, settings.num_env_runners), include_dashboard=False, logging_level="WARNING")
+        ray.init(
+            num_cpus=max(1, settings.num_env_runners),
+            include_dashboard=False,
+            logging_level="WARNING",  # type: ignore[arg-type]
+        )
     return True
 
 

@@ -137,7 +137,8 @@ def _literal(node: ast.AST) -> Any:
     if isinstance(node, ast.Call) and isinstance(node.func, ast.Name) and node.func.id == "dict" and not node.args:
         return {kw.arg: _literal(kw.value) for kw in node.keywords}
     if isinstance(node, ast.Dict):
-        return {_literal(k): _literal(v) for k, v in zip(node.keys, node.values)}
+        # a ``**`` entry has no key (None): not a literal
+        return {_literal(k): _literal(v) for k, v in zip(node.keys, node.values)}  # type: ignore[arg-type]
     if isinstance(node, (ast.List, ast.Tuple)):
         values = [_literal(v) for v in node.elts]
         return values if isinstance(node, ast.List) else tuple(values)
@@ -255,7 +256,8 @@ class FixedEpisodes(gym.Wrapper):
         return self.env.reset(seed=episode_seed, options=options)
 
     def action_masks(self) -> np.ndarray:
-        return self.env.unwrapped.action_masks()
+        unwrapped: Any = self.env.unwrapped  # the env's own API
+        return unwrapped.action_masks()
 
 
 def build_vec_env(
@@ -287,7 +289,8 @@ def build_vec_env(
 
 def build_eval_env(settings: TrainSettings, monitor_dir: str | None = None):
     """One live env on the held-out split cycling through fixed episodes (or None)."""
-    if settings.eval_env_id is None or settings.eval_freq == 0:
+    eval_env_id = settings.eval_env_id
+    if eval_env_id is None or settings.eval_freq == 0:
         return None
     from stable_baselines3.common.monitor import Monitor
     from stable_baselines3.common.vec_env import DummyVecEnv
@@ -295,7 +298,7 @@ def build_eval_env(settings: TrainSettings, monitor_dir: str | None = None):
     kwargs = eval_env_kwargs(settings)
 
     def factory() -> gym.Env:
-        env = FixedEpisodes(make_env(settings.eval_env_id, **kwargs), settings.eval_seed, settings.n_eval_episodes)
+        env = FixedEpisodes(make_env(eval_env_id, **kwargs), settings.eval_seed, settings.n_eval_episodes)
         filename = None if monitor_dir is None else os.path.join(monitor_dir, "eval")
         return Monitor(env, filename=filename, info_keywords=("is_success",))
 
@@ -423,7 +426,7 @@ def _read_evaluations(path: Path) -> list[dict[str, float]]:
 def train(settings: TrainSettings) -> TrainResult:
     """Run one training job (see the module docstring for the outputs)."""
     import torch
-    from stable_baselines3.common.callbacks import CheckpointCallback, EvalCallback
+    from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback, EvalCallback
 
     torch.set_num_threads(settings.torch_threads)
     run_name = (
@@ -440,14 +443,15 @@ def train(settings: TrainSettings) -> TrainResult:
         monitor_dir=str(run_dir / "monitor"),
     )
     eval_env = build_eval_env(settings, monitor_dir=str(run_dir))
-    callbacks = []
+    callbacks: list[BaseCallback] = []
     try:
         model = build_model(settings, env, tensorboard_log=str(run_dir / "tb") if settings.tensorboard else None)
         if eval_env is not None:
+            EvalCls: type[EvalCallback] = EvalCallback
             if settings.algo == "ppo_mask":
-                from sb3_contrib.common.maskable.callbacks import MaskableEvalCallback as EvalCls
-            else:
-                EvalCls = EvalCallback
+                from sb3_contrib.common.maskable.callbacks import MaskableEvalCallback
+
+                EvalCls = MaskableEvalCallback
             callbacks.append(
                 EvalCls(
                     eval_env,
@@ -522,7 +526,7 @@ def train(settings: TrainSettings) -> TrainResult:
 
 def measure_throughput(
     env_id: str, env_kwargs: dict[str, Any], n_envs: int, steps: int, seed: int = 0, vec_env: str = "subproc"
-) -> dict[str, float]:
+) -> dict[str, Any]:
     """Steps per second of a vectorised env with random feasible actions.
 
     ``vec_env="subproc"`` uses a SubprocVecEnv (spawn) even for one worker; ``"dummy"`` steps

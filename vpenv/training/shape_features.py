@@ -23,6 +23,7 @@ import torch as th
 from gymnasium import spaces
 from torch import nn
 
+from vpenv.policies.base import space_shape
 from vpenv.policies.features import ViewScoringExtractor
 
 
@@ -53,8 +54,8 @@ class PointNetViewScoringExtractor(ViewScoringExtractor):
         dims = [int(d) for d in point_dims]
         if not dims or min(dims) <= 0:
             raise ValueError(f"point_dims must be positive widths, got {point_dims}")
-        self.num_points = int(observation_space["shape_mask"].shape[0])
-        if int(observation_space["shape_points"].shape[0]) != 3 * self.num_points:
+        self.num_points = int(space_shape(observation_space["shape_mask"])[0])
+        if int(space_shape(observation_space["shape_points"])[0]) != 3 * self.num_points:
             raise ValueError(
                 f"shape_points must hold 3 x {self.num_points} values, got {observation_space['shape_points'].shape}"
             )
