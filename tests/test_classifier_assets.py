@@ -86,3 +86,19 @@ def test_the_env_takes_the_noise_augmented_classifier_by_name():
         assert terminated and 0.0 <= reward <= 1.0
     finally:
         env.close()
+
+
+def test_the_panda_weights_ship_with_their_card_record_their_hand_and_resolve_by_name():
+    from vpenv.grasp.hand import PANDA_HAND
+    from vpenv.grasp.resolve import named_classifier_path, resolve_classifier
+
+    path = named_classifier_path("panda")
+    assert path.name == "classifier_panda_3ch.pt" and path.stat().st_size < 5_000_000
+    card = (ASSETS / "classifier_panda.md").read_text()
+    assert "Top-1 precision on held-out piles" in card and "vpenv detector pile-precision" in card
+    classifier = resolve_classifier("panda")
+    assert classifier.meta["hand"] == "panda" and classifier.meta["hand_geometry"] == PANDA_HAND.to_dict()
+    scores = classifier.scores(
+        np.zeros((2, classifier.channels, classifier.image_size, classifier.image_size), dtype=np.uint8)
+    )
+    assert scores.shape == (2,) and np.all(np.isfinite(scores))

@@ -2,7 +2,7 @@
 
 * :func:`resolve_classifier`: ``None`` (the shipped weights), ``"untrained"`` (a LeNet with a
   fixed random initialisation, for tests), the name of other shipped weights
-  (:data:`NAMED_CLASSIFIERS`: ``"noise-augmented"``), a weights file, or a
+  (:data:`NAMED_CLASSIFIERS`: ``"noise-augmented"``, ``"panda"``), a weights file, or a
   :class:`GraspClassifier`; in an inference precision (``float32``, ``bfloat16``, ``int8``).
 * :class:`DetectorSettings` and :func:`build_detector`: ``"gpd"`` (the GPD-style CNN detector,
   the default), ``"antipodal"`` (GPD candidates scored by a geometric antipodal quality, no
@@ -25,7 +25,11 @@ UNTRAINED = "untrained"
 #: Other shipped weights by name (``classifier="noise-augmented"``): ``name -> file`` in
 #: ``vpenv/assets`` (each with its card ``.md`` beside it). ``noise-augmented``: the 3-channel
 #: LeNet trained on noise-free and ``sr300`` views (``classifier_noise_augmented.md``).
-NAMED_CLASSIFIERS: dict[str, str] = {"noise-augmented": "classifier_3ch_noise_augmented.pt"}
+NAMED_CLASSIFIERS: dict[str, str] = {
+    "noise-augmented": "classifier_3ch_noise_augmented.pt",
+    # the Panda hand's weights, trained on isolated objects and piles (assets/classifier_panda.md)
+    "panda": "classifier_panda_3ch.pt",
+}
 #: Built-in detectors by name: ``name -> "module:factory"``.
 BUILTIN_DETECTORS: dict[str, str] = {
     "gpd": "vpenv.grasp.resolve:gpd_detector",
