@@ -54,8 +54,10 @@ class ClutterConfig:
     Attributes:
         num_objects, pool_size, objects, split, layout: the piles. ``objects`` ``None`` (default):
             :func:`vpenv.sim.pile.fitting_pool` of ``fit_width``, objects the Panda can grasp
-            however they land (10 boxes, 10 cylinders, 5 pybullet meshes, none of them a
-            training object of the shipped classifier); ``"default"``: the pile's default mix
+            however they land (10 boxes, 10 cylinders of another generator seed, never in any
+            classifier's data; 5 pybullet meshes of the training split, two of which,
+            random_014 and random_074, the GPD-hand classifier saw in training, and none of which
+            the Panda-hand one saw); ``"default"``: the pile's default mix
             (10 boxes, 10 cylinders, 5 pybullet meshes of ``split``, boxes up to 12 cm wide);
             else an object-set spec of ``split``.
         fit_width: the widest middle extent of the fitting pool (m; at most the hand's opening,
