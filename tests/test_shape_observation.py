@@ -250,3 +250,18 @@ def test_a_shape_replay_serves_the_default_observation_on_the_same_episodes():
         ReplayViewpointEnv(data=make_synthetic_replay(2, 8, np.random.default_rng(0)), observation="shape")
     with pytest.raises(ValueError, match="observation must be one of"):
         ReplayViewpointEnv(data=data, observation="depth")
+
+
+def test_a_policy_of_the_default_observation_trained_on_a_shape_replay_is_evaluated_without_the_points(tmp_path):
+    from vpenv.training.sb3 import eval_env_kwargs
+
+    path = make_synthetic_replay(4, 8, np.random.default_rng(2), shape_points=32)
+    path.card["env_kwargs"] = {"object_set": "shapes", "observation": "shape", "split": "train"}
+    saved = path.save(tmp_path / "shapes.npz")
+    config = load_config("ppo_transfer")
+    plain = settings_from_config(
+        config, env_id=REPLAY_ENV_ID, env_kwargs={"path": str(saved), "observation": "default"}
+    )
+    assert eval_env_kwargs(plain)["observation"] == "default" and eval_env_kwargs(plain)["split"] == "test"
+    shaped = settings_from_config(config, env_id=REPLAY_ENV_ID, env_kwargs={"path": str(saved)})
+    assert eval_env_kwargs(shaped)["observation"] == "shape"  # as the replay was recorded

@@ -308,14 +308,17 @@ def build_eval_env(settings: TrainSettings, monitor_dir: str | None = None):
 def eval_env_kwargs(settings: TrainSettings) -> dict[str, Any]:
     """Kwargs of the evaluation env.
 
-    The training env's kwargs (for a replay: those of the live env it was recorded from) with
-    ``split="test"``, updated by the explicit ``eval_env_kwargs``; so the evaluation env has the
-    training env's spaces and detector unless told otherwise.
+    The training env's kwargs (for a replay: those of the live env it was recorded from, with the
+    replay env's ``observation`` if it sets one) with ``split="test"``, updated by the explicit
+    ``eval_env_kwargs``; so the evaluation env has the training env's spaces and detector unless
+    told otherwise.
     """
     if settings.env_id == REPLAY_ENV_ID:
         from vpenv.envs.replay_data import ReplayData, replay_env_kwargs
 
         kwargs = replay_env_kwargs(ReplayData.load(settings.env_kwargs["path"]), split="test")
+        if settings.env_kwargs.get("observation") is not None:  # the replay served as another observation
+            kwargs["observation"] = settings.env_kwargs["observation"]
     else:
         kwargs = {**settings.env_kwargs, "split": "test"}
     if settings.eval_env_kwargs is not None:
