@@ -370,6 +370,20 @@ def generate_dataset(
         else np.zeros(0, np.int8),
     }
     rng = np.random.default_rng([config.seed if config.view_seed is None else config.view_seed, 99])
+    return finish_dataset(data, rng, (names, categories, object_splits), config, {"skipped_objects": skipped})
+
+
+def finish_dataset(
+    data: dict[str, NDArray],
+    rng: np.random.Generator,
+    objects: tuple[list, list, list],
+    config: GenerationConfig,
+    extra_summary: dict[str, Any],
+) -> dict[str, NDArray]:
+    """The last steps of a generation, shared by isolated and pile data: balance the classes
+    per split with ``rng``, add the objects' names, categories and splits, and store the config
+    with the summary (before-balancing counts, then ``extra_summary``)."""
+    names, categories, object_splits = objects
     raw = {s: _counts(data["labels"][data["split"] == c]) for s, c in SPLIT_CODES.items()}
     keep = balance(data["labels"], data["split"], rng)
     data = {k: v[keep] for k, v in data.items()}
@@ -378,7 +392,7 @@ def generate_dataset(
     data["object_splits"] = np.asarray(object_splits, dtype=str)
     summary = summarise(data)
     summary["before_balancing"] = raw
-    summary["skipped_objects"] = skipped
+    summary.update(extra_summary)
     data["config"] = np.asarray(json.dumps({"generation": asdict(config), "summary": summary}))
     return data
 

@@ -44,10 +44,9 @@ come back in pile order, so the data do not depend on the engine or the number o
 
 from __future__ import annotations
 
-import json
 import math
 import warnings
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from functools import lru_cache
 from typing import Any
 
@@ -59,9 +58,7 @@ from vpenv.training.dataset import (
     SPLIT_CODES,
     GenerationConfig,
     _cached_objects,
-    _counts,
-    balance,
-    summarise,
+    finish_dataset,
 )
 
 #: The clutter experiment's pool mix (10 boxes, 10 cylinders, 5 meshes): at most this many of
@@ -416,17 +413,8 @@ def generate_pile_dataset(
     data["view_index"] = (data["scene_index"] * per_pile + data["view_index"]).astype(np.int32)
     view_seed = config.seed if config.view_seed is None else config.view_seed
     rng = np.random.default_rng([view_seed, 99, PILE_STREAM])
-    raw = {s: _counts(data["labels"][data["split"] == c]) for s, c in SPLIT_CODES.items()}
-    keep = balance(data["labels"], data["split"], rng)
-    data = {k: v[keep] for k, v in data.items()}
-    data["object_names"] = np.asarray(names, dtype=str)
-    data["object_categories"] = np.asarray(categories, dtype=str)
-    data["object_splits"] = np.asarray(object_splits, dtype=str)
-    summary = summarise(data)
-    summary["before_balancing"] = raw
-    summary["piles"] = [{"scene_index": int(r["scene_index"]), **r["pile"]} for r in results]
     empty = [int(r["scene_index"]) for r in results if len(r["labels"]) == 0]
     if empty:
         warnings.warn(f"{len(empty)} pile(s) gave no examples: {empty}", stacklevel=2)
-    data["config"] = np.asarray(json.dumps({"generation": asdict(config), "summary": summary}))
-    return data
+    piles = [{"scene_index": int(r["scene_index"]), **r["pile"]} for r in results]
+    return finish_dataset(data, rng, (names, categories, object_splits), config, {"piles": piles})
