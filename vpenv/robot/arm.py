@@ -31,9 +31,10 @@ from __future__ import annotations
 import contextlib
 import math
 import xml.etree.ElementTree as ET
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator
 from functools import cache
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -207,7 +208,40 @@ def grasp_from_hand(hand_poses: ArrayLike) -> FloatArray:
     return numerics.batched_matmul(hand_poses, invert_pose(GRASP_TO_HAND))
 
 
-class PandaArm:
+class RenderVisibility:
+    """``show`` / ``hidden`` for a robot body in a scene: a wrist camera's render should not see
+    the robot, so it is hidden while rendering (TinyRenderer skips fully transparent links).
+    Needs ``client``, ``body_id``, ``_visible`` and :meth:`_visual_links`."""
+
+    client: Any
+    body_id: int
+    _visible: bool
+
+    def _visual_links(self) -> Iterable[int]:
+        raise NotImplementedError
+
+    def show(self, visible: bool) -> None:
+        """Make the robot visible to renders or not."""
+        visible = bool(visible)
+        if visible == self._visible:
+            return
+        alpha = 1.0 if visible else 0.0
+        for link in self._visual_links():
+            self.client.changeVisualShape(self.body_id, link, rgbaColor=[1.0, 1.0, 1.0, alpha])
+        self._visible = visible
+
+    @contextlib.contextmanager
+    def hidden(self) -> Iterator[None]:
+        """Within the block the robot is invisible to renders; then as before."""
+        previous = self._visible
+        self.show(False)
+        try:
+            yield
+        finally:
+            self.show(previous)
+
+
+class PandaArm(RenderVisibility):
     """A Franka Panda with a wrist camera, loaded into ``scene``'s PyBullet client: a
     :class:`~vpenv.robot.protocol.Robot`.
 
@@ -398,28 +432,8 @@ class PandaArm:
     def visible(self) -> bool:
         return self._visible
 
-    def show(self, visible: bool) -> None:
-        """Make the arm visible to renders or not (TinyRenderer skips fully transparent links).
-
-        A wrist camera's render should not see the arm: hide it while rendering.
-        """
-        visible = bool(visible)
-        if visible == self._visible:
-            return
-        alpha = 1.0 if visible else 0.0
-        for link in range(-1, self.client.getNumJoints(self.body_id)):
-            self.client.changeVisualShape(self.body_id, link, rgbaColor=[1.0, 1.0, 1.0, alpha])
-        self._visible = visible
-
-    @contextlib.contextmanager
-    def hidden(self) -> Iterator[None]:
-        """Within the block the arm is invisible to renders; then as before."""
-        previous = self._visible
-        self.show(False)
-        try:
-            yield
-        finally:
-            self.show(previous)
+    def _visual_links(self) -> Iterable[int]:
+        return range(-1, self.client.getNumJoints(self.body_id))
 
     def remove(self) -> None:
         """Take the arm out of the scene (no-op when the scene is closed)."""

@@ -42,7 +42,7 @@ import math
 import os
 import tempfile
 import xml.etree.ElementTree as ET
-from collections.abc import Iterator
+from collections.abc import Iterable
 from functools import cache
 from pathlib import Path
 
@@ -58,6 +58,7 @@ from vpenv.robot.arm import (
     GRASP_TO_HAND,
     HAND_TO_TCP,
     PANDA_HAND,
+    RenderVisibility,
     hand_from_grasp,
     urdf_path,
 )
@@ -215,7 +216,7 @@ class FloatingSolver:
         return np.asarray(goal, dtype=np.float64).reshape(1, 12).copy()
 
 
-class FloatingHand:
+class FloatingHand(RenderVisibility):
     """The Panda hand as a free-flying robot with a wrist camera, in ``scene`` (module docstring).
 
     Args:
@@ -415,25 +416,8 @@ class FloatingHand:
     def visible(self) -> bool:
         return self._visible
 
-    def show(self, visible: bool) -> None:
-        """Make the hand visible to renders or not (TinyRenderer skips fully transparent links)."""
-        visible = bool(visible)
-        if visible == self._visible:
-            return
-        alpha = 1.0 if visible else 0.0
-        for link in (-1, *self.finger_links):
-            self.client.changeVisualShape(self.body_id, link, rgbaColor=[1.0, 1.0, 1.0, alpha])
-        self._visible = visible
-
-    @contextlib.contextmanager
-    def hidden(self) -> Iterator[None]:
-        """Within the block the hand is invisible to renders; then as before."""
-        previous = self._visible
-        self.show(False)
-        try:
-            yield
-        finally:
-            self.show(previous)
+    def _visual_links(self) -> Iterable[int]:
+        return (-1, *self.finger_links)
 
     def remove(self) -> None:
         """Take the hand out of the scene (no-op when the scene is closed)."""
