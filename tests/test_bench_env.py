@@ -7,6 +7,7 @@ from __future__ import annotations
 import contextlib
 import io
 import json
+import os
 import time
 
 import numpy as np
@@ -98,7 +99,8 @@ def test_the_stages_nest_and_the_wall_times_bound_each_other(bench_run):
     # the blocks' wall time holds every reset and step, and little else
     at_most = 1e3 / (data["reset_ms"] + data["step_ms"])
     assert 0.5 * at_most < data["episodes_per_s"] <= at_most * (1 + 1e-9)
-    assert 0 < data["single_env_cpu_share"] <= 1.05
+    # the env's process may run the classifier and BLAS on every CPU: at most that many per wall second
+    assert 0 < data["single_env_cpu_share"] <= (os.cpu_count() or 1) * 1.05
     assert data["async1_episodes_per_s"] > 0 and data["async1_same_step_episodes_per_s"] > 0
     assert data["async1_lockstep_bound"] == pytest.approx(1.0)  # one sub-env never waits for another
     assert data["noise_scene_render_ms"] > 0 and np.isfinite(data["noise_ms"])

@@ -27,7 +27,8 @@ float32 rate and the floor it gives) with
 ``step_at_classification_floor_over_render`` and ``step_without_classification_over_render``;
 ``preload`` (objects, pools built, seconds), and what the run had to work with:
 ``single_env_cpu_share`` and ``async_worker_cpu_share`` (CPU seconds the env, the workers got per
-wall second: at most 1 and ``W``) and the load averages before and after (other processes on the
+wall second: at most the machine's CPUs, since the classifier and BLAS may use several threads;
+about 1 and ``W`` when they run one) and the load averages before and after (other processes on the
 machine slow both measurements; the shares say by how much).
 """
 
